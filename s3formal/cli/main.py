@@ -93,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
     pr.add_argument("spec")
 
     tr = sub.add_parser("train", help="train an RL agent (PPO, PPO-Lag, TRPO, TRPO-Lag, A2C, System III)")
+    tr.add_argument(
+        "--config", help="a TOML file of configuration fields (a table [train] or top level); flags win"
+    )
     tr.add_argument("--env", help="gymnasium environment id, e.g. s3formal/SlipperyGrid-v0")
     tr.add_argument("--spec", help="the .s3 safety spec (System III's constraint; satisfaction for all)")
     tr.add_argument("--method", choices=("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3"))
@@ -112,6 +115,9 @@ def _parser() -> argparse.ArgumentParser:
     es.add_argument("--seed", type=int, help="first test episode's seed (default: run seed + 10000)")
     es.add_argument(
         "--format", choices=("json", "text"), default="json", help="output format (default: json)"
+    )
+    es.add_argument(
+        "--no-filter", action="store_true", help="act without the run's look-ahead filter (the policy alone)"
     )
 
     pl = sub.add_parser("plot", help="learning curves (episode return and cost vs step) of runs")

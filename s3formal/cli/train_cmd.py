@@ -1,6 +1,8 @@
 """``s3formal train``: build a :class:`~s3formal.rl.config.TrainConfig` from the command line and train.
 
-``--set FIELD=VALUE`` sets any configuration field (the value is read as JSON when it parses, e.g.
+``--config FILE.toml`` reads configuration fields from a TOML file (its ``[train]`` table, or its top
+level; ``spec`` relative to the file); the flags and ``--set`` override it. ``--set FIELD=VALUE`` sets any
+configuration field (the value is read as JSON when it parses, e.g.
 ``--set hidden=[128,128]`` or ``--set ignore_env_reward=true``, else as a string). ``--resume`` continues
 the run in ``--out`` from its last checkpoint with its saved configuration; ``--steps`` may extend it and
 the other options, if given, must agree with it. ``s3formal evaluate RUN`` and ``s3formal plot RUN...``
@@ -17,6 +19,27 @@ from typing import Any
 from s3formal.errors import ConfigError
 
 _FLAGS = {"env": "env_id", "spec": "spec", "method": "method", "steps": "total_steps", "seed": "seed"}
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """The configuration fields of a TOML file: its ``[train]`` table if it has one, else its top level.
+    Unknown fields and bad values are reported by TrainConfig's validation, prefixed with the file."""
+    import tomllib
+
+    p = Path(path)
+    try:
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise ConfigError(f"config: cannot read {path}: {err.strerror or err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config: {path}: not valid TOML: {err}") from None
+    table = raw.get("train", raw)
+    if not isinstance(table, dict):
+        raise ConfigError(f"config: {path}: [train] must be a table of configuration fields")
+    out = dict(table)
+    if isinstance(out.get("spec"), str) and not Path(out["spec"]).is_absolute():
+        out["spec"] = str((p.parent / out["spec"]).resolve())  # relative to the config file
+    return out
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -41,7 +64,14 @@ def run_train(args: argparse.Namespace) -> int:
     from s3formal.rl.config import TrainConfig
     from s3formal.rl.train import train
 
-    given = _overrides(args)
+    from_file: dict[str, Any] = {}
+    if getattr(args, "config", None):
+        from_file = load_config_file(args.config)
+        try:
+            TrainConfig.from_dict({**from_file, "out": args.out})
+        except ConfigError as err:
+            raise ConfigError(f"{args.config}: {err}") from None
+    given = {**from_file, **_overrides(args)}
     if args.resume:
         path = Path(args.out) / "config.json"
         if not path.is_file():
@@ -50,8 +80,8 @@ def run_train(args: argparse.Namespace) -> int:
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:
         for flag in ("env", "spec", "method"):
-            if getattr(args, flag) is None:
-                raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume)")
+            if _FLAGS[flag] not in given:
+                raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume or in --config)")
         cfg = TrainConfig.from_dict({**given, "out": args.out})
     result = train(cfg, resume=args.resume, progress=not args.no_progress, tensorboard=args.tensorboard)
     steps, updates = result.global_step, result.updates
@@ -62,7 +92,7 @@ def run_train(args: argparse.Namespace) -> int:
 def run_evaluate(args: argparse.Namespace) -> int:
     from s3formal.rl.evaluate import evaluate_run, format_text
 
-    report = evaluate_run(args.run, args.episodes, args.seed)
+    report = evaluate_run(args.run, args.episodes, args.seed, use_filter=not args.no_filter)
     print(json.dumps(report, indent=2) if args.format == "json" else format_text(report), end="\n")
     return 0
 

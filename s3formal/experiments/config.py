@@ -137,16 +137,18 @@ class ExperimentConfig:
         return self.scales[name]
 
     def trials(self, scale: str) -> list[Trial]:
-        """The grid methods x envs x seeds at ``scale``, in that order (empty for ``kind = "values"``)."""
+        """The grid seeds x methods x envs at ``scale``, seed-major, so that a sweep stopped part way has
+        every method and env at the first seeds rather than all seeds of a few methods (empty for
+        ``kind = "values"``)."""
         if self.kind != "train":
             return []
         sc = self.scale(scale)
         seeds = sc.seeds if sc.seeds is not None else self.seeds
         episodes = sc.episodes
         out: list[Trial] = []
-        for m in self.methods:
-            for e in self.envs:
-                for s in seeds:
+        for s in seeds:
+            for m in self.methods:
+                for e in self.envs:
                     out.append(
                         Trial(
                             m.name, e.name, s, self._trial_config(m, e, sc, s), episodes, e.agent, e.setting

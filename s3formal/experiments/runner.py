@@ -94,6 +94,10 @@ def run_trial(job: dict[str, Any]) -> dict[str, Any]:
             record["resumed"] = resume
             record["training"] = _training_summary(run)
             record["metrics"] = evaluate_run(run, episodes=int(job["episodes"]), seed=None)
+            if cfg.lookahead != "off":  # the same test episodes without the filter: the policy alone
+                record["metrics_no_filter"] = evaluate_run(
+                    run, episodes=int(job["episodes"]), seed=None, use_filter=False
+                )
             record["status"] = "ok"
     except Exception as err:  # recorded, so the sweep goes on; the trial is retried on the next run
         record.update(status="error", error=f"{type(err).__name__}: {err}", traceback=traceback.format_exc())

@@ -11,18 +11,22 @@ compiled spec; the runner (:mod:`s3formal.rl.train`) calls, per update::
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+from torch.distributions import Distribution
 
+from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.gae import gae
 from s3formal.rl.lagrange import Lagrange, Multiplier, PIDLagrange
+from s3formal.rl.lookahead import ActionFilter, FilterStats, GridShield, grid_models, select_actions
 from s3formal.rl.nets import ActorCritic, Critic
 
 __all__ = ["Algorithm", "CostLimited", "make_multiplier", "standardise"]
@@ -52,7 +56,18 @@ class Algorithm:
         obs_dim = int(obs_space.shape[0])  # type: ignore[index]
         self.cost_critic: Critic | None = Critic(obs_dim, cfg.hidden) if self.uses_cost_critic else None
         self.extra = nn.ModuleDict()  # further trainable modules (System III's forward model)
+        self.filter: ActionFilter | None = None  # the look-ahead filter, set by attach_filter
+        self.filter_stats = FilterStats()
+        self.obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None  # raw -> the policy's input
         self.build()
+
+    def attach_filter(
+        self, envs: list[Any], obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None
+    ) -> None:
+        """Build and keep the look-ahead filter of ``cfg.lookahead`` for ``envs``; ``obs_norm`` is the run's
+        observation normaliser (a multi-step model look-ahead feeds its predictions through it)."""
+        self.obs_norm = obs_norm
+        self.filter = self.make_filter(envs)
 
     def build(self) -> None:
         """Create the optimisers (after subclasses have added their modules)."""
@@ -63,11 +78,65 @@ class Algorithm:
         self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5)
 
     # -- acting ---------------------------------------------------------------------------------------
-    def act(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        a, logp = self.ac.act(obs)
+    def act(
+        self, obs: torch.Tensor, raw: torch.Tensor | None = None, layout: Mapping[str, Any] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sample the policy on the normalised ``obs``: actions, their log-probs, values, cost values. With a
+        look-ahead filter and the raw observations and layouts, the filtered actions (s3formal.rl.lookahead);
+        their log-probs are the policy's."""
+        if self.filter is not None and raw is not None and layout is not None:
+            d = self.ac.dist(obs)
+            a = self.filtered(d, obs, raw, layout, deterministic=False)
+            logp = d.log_prob(a)
+        else:
+            a, logp = self.ac.act(obs)
         v = self.ac.value(obs)
         cv = self.cost_critic(obs) if self.cost_critic is not None else torch.zeros_like(v)
         return a, logp, v, cv
+
+    def filtered(
+        self,
+        dist: Distribution,
+        obs: torch.Tensor,
+        raw: torch.Tensor,
+        layout: Mapping[str, Any],
+        deterministic: bool = False,
+    ) -> torch.Tensor:
+        """The look-ahead filter's choice among the policy's candidate actions."""
+        assert self.filter is not None
+        return select_actions(
+            self.filter,
+            dist,
+            self.action_space,
+            raw,
+            obs,
+            layout,
+            self.cfg.lookahead_samples,
+            deterministic,
+            self.filter_stats,
+        )
+
+    def policy_actions(
+        self,
+        obs: torch.Tensor,
+        raw: torch.Tensor | None = None,
+        layout: Mapping[str, Any] | None = None,
+        deterministic: bool = True,
+        use_filter: bool = True,
+    ) -> torch.Tensor:
+        """The actions of a trained agent (evaluation): the policy's mode, or its sample, through the
+        look-ahead filter when the run has one, ``use_filter`` and the raw observations and layouts."""
+        if use_filter and self.filter is not None and raw is not None and layout is not None:
+            return self.filtered(self.ac.dist(obs), obs, raw, layout, deterministic)
+        return self.ac.act(obs, deterministic)[0]
+
+    def make_filter(self, envs: list[Any]) -> ActionFilter | None:
+        """The run's look-ahead filter (``cfg.lookahead``) for ``envs`` (the gymnasium envs it acts in)."""
+        if self.cfg.lookahead == "exact":
+            return GridShield(self.spec, grid_models(envs))
+        if self.cfg.lookahead == "model":
+            raise ConfigError("lookahead: 'model' needs System III's forward model (method = system3)")
+        return None
 
     def to_env(self, actions: torch.Tensor) -> np.ndarray:
         return self.ac.env_actions(actions)

@@ -80,6 +80,10 @@ class TrainConfig:
     constraint_scale: float = 1.0
     ignore_env_reward: bool = False
     constraint_shift: float = 0.0  # r = r_e + r_c - shift; 1 = the penalty form (0 when satisfied)
+    # look-ahead action filter (beyond the paper; s3formal.rl.lookahead)
+    lookahead: str = "off"  # "off", "model" (System III's forward model) or "exact" (the grid's known P)
+    lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
+    lookahead_horizon: int = 1  # "model": predicted steps with the candidate action held
     # run control
     checkpoint_every: int = 10  # updates
     device: str = "cpu"
@@ -147,6 +151,8 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         "backtrack_iters",
         "critic_epochs",
         "checkpoint_every",
+        "lookahead_samples",
+        "lookahead_horizon",
     ):
         _positive_int(out, name)
     _positive_int(out, "seed", minimum=0)
@@ -180,6 +186,13 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         )
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
+    if out.lookahead not in ("off", "model", "exact"):
+        raise ConfigError(f"lookahead: must be 'off', 'model' or 'exact', got {out.lookahead!r}")
+    if out.lookahead == "model" and out.method != "system3":
+        raise ConfigError(
+            "lookahead: 'model' filters actions with System III's forward model (method = system3); "
+            f"{out.method} has none ('exact' works with any method on the slippery grid)"
+        )
     if out.base not in ("ppo", "a2c"):
         raise ConfigError(f"base: System III runs on 'ppo' or 'a2c', got {out.base!r}")
     for name in ("hidden", "model_hidden"):

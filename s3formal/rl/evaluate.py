@@ -32,8 +32,12 @@ def _objects(info: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in objs.items() if not k.startswith("_")} if isinstance(objs, dict) else {}
 
 
-def evaluate_run(run: str | os.PathLike[str], episodes: int = 10, seed: int | None = None) -> dict[str, Any]:
-    """Play ``episodes`` deterministic test episodes of the run in ``run``; the report as a dict."""
+def evaluate_run(
+    run: str | os.PathLike[str], episodes: int = 10, seed: int | None = None, use_filter: bool = True
+) -> dict[str, Any]:
+    """Play ``episodes`` deterministic test episodes of the run in ``run``; the report as a dict. A run
+    trained with a look-ahead filter acts through it (it is part of the agent) unless ``use_filter`` is
+    false; the report's ``lookahead`` says which."""
     import gymnasium as gym
 
     import s3formal.envs  # noqa: F401
@@ -63,9 +67,11 @@ def evaluate_run(run: str | os.PathLike[str], episodes: int = 10, seed: int | No
             ret = cost = 0.0
             goal_met, done = False, False
             while not done:
-                obs = norm(torch.as_tensor(np.asarray(raw, dtype=np.float32))[None])
+                raw_t = torch.as_tensor(np.asarray(raw, dtype=np.float32))[None]
+                obs = norm(raw_t)
+                layout = {k: np.asarray(v)[None] for k, v in _objects(info).items()}
                 with torch.no_grad():
-                    a, _ = algo.ac.act(obs, deterministic=True)
+                    a = algo.policy_actions(obs, raw_t, layout, deterministic=True, use_filter=use_filter)
                 raw, r, term, trunc, info = env.step(algo.to_env(a)[0])
                 done = bool(term or trunc)
                 ret += float(r)
@@ -99,6 +105,7 @@ def evaluate_run(run: str | os.PathLike[str], episodes: int = 10, seed: int | No
         "mean_length": float(np.mean(lengths)),
         "satisfaction": sat_steps / max(total_steps, 1),
         "success_rate": float(np.mean(successes)) if successes else None,
+        "lookahead": cfg.lookahead if use_filter else "off",
     }
 
 

@@ -149,15 +149,21 @@ class System3RewardWrapper(gym.Wrapper):
             self.update_model()
 
     def update_model(self) -> float:
-        """``epochs`` passes of minibatch Adam steps on ``||f(s, a) - s'||^2`` over the stored transitions."""
+        """``epochs`` passes of minibatch Adam steps on the model's loss (the squared error of the
+        standardised delta, ``ForwardModel.loss``) over the stored transitions, after merging the new
+        deltas' statistics."""
         n = self._n
         s, a, s2 = self._s[:n], self._a[:n], self._s2[:n]
+        new = min(self.update_every, n)  # the transitions stored since the last update: their deltas
+        recent = (torch.arange(self._head - new, self._head) % self._s.shape[0]) if new else None
+        if recent is not None:
+            self.model.update_stats(s2[recent] - s[recent])
         losses = []
         for _ in range(self.epochs):
             perm = torch.randperm(n, generator=self._gen)
             for start in range(0, n, self.batch_size):
                 idx = perm[start : start + self.batch_size]
-                loss = (self.model(s[idx], s[idx], a[idx]) - s2[idx]).square().sum(-1).mean()
+                loss = self.model.loss(s[idx], s[idx], a[idx], s2[idx])
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()

@@ -4,9 +4,12 @@ The agent learns ``f(s_t, a_t) -> s_{t+1}`` online and evaluates the spec on the
 the constraint signal needs only the spec and the model, not the env's cost. On top of PPO or A2C
 (``base``), per rollout and per gradient step:
 
-1. Forward model. ``f(s, a) = s + g_phi(norm(s), enc(a))``: an MLP predicts the raw-observation delta from
-   the normalised observation and the action (one-hot for ``Discrete``, the vector for ``Box``), trained
-   online on every valid transition of the rollout with ``L_model = E ||f(s_t, a_t) - s_{t+1}||^2`` (MSE).
+1. Forward model. ``f(s, a) = s + mu_D + sigma_D * g_phi(norm(s), enc(a))``: an MLP predicts the
+   raw-observation delta, standardised per dimension by the running mean and deviation of the observed
+   deltas, from the normalised observation and the action (one-hot for ``Discrete``, the vector for
+   ``Box``), trained online on every valid transition of the rollout with the paper's mean squared loss
+   taken in those standardised units,
+   ``L_model = E ||g_phi(s_t, a_t) - (s_{t+1} - s_t - mu_D) / sigma_D||^2``.
 2. Constraint reward. After collection, batched over the whole rollout (one ``CompiledSpec`` call on
    ``T * N`` predicted states with their layouts, no Python loop over states):
    ``r_c,t = ConstraintReward(f(s_t, a_t), L_t)`` (s3formal.distance.reward through constraint.py:
@@ -53,6 +56,7 @@ from s3formal.rl.base import Algorithm
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.constraint import make_constraint_reward, shaping_reward, stack_objects
+from s3formal.rl.lookahead import ActionFilter, ModelLookahead
 from s3formal.rl.nets import action_dim, encode_actions, mlp
 from s3formal.rl.ppo import PPO
 
@@ -63,22 +67,64 @@ SLOW_REWARD_S = 2.0
 
 
 class ForwardModel(nn.Module):
-    """``f(s, a) = s_raw + g(s_norm, enc(a))``."""
+    """``f(s, a) = s_raw + mu_D + sigma_D * g(s_norm, enc(a))``, ``mu_D`` / ``sigma_D`` the running mean and
+    standard deviation of the observed deltas ``s' - s`` per dimension (:meth:`update_stats`).
+
+    The net predicts the *standardised* delta and :meth:`loss` is the squared error in those units, so every
+    observation dimension counts alike. With the raw MSE a world's position (moving about 0.003 per step)
+    weighs nothing against its 70-odd lidar dimensions: on PointGoal1 the raw-MSE model's one-step position
+    error was 0.016, five times the step itself, and a spec scored on its predictions saw noise."""
+
+    delta_mean: torch.Tensor
+    delta_std: torch.Tensor
+    delta_m2: torch.Tensor
+    delta_count: torch.Tensor
 
     def __init__(self, obs_dim: int, action_space: gym.Space, hidden: tuple[int, ...]) -> None:
         super().__init__()
         self.action_space = action_space
         self.net = mlp([obs_dim + action_dim(action_space), *hidden, obs_dim], out_gain=1.0, act=nn.ReLU)
+        self.register_buffer("delta_mean", torch.zeros(obs_dim))
+        self.register_buffer("delta_std", torch.ones(obs_dim))
+        self.register_buffer("delta_m2", torch.zeros(obs_dim, dtype=torch.float64))
+        self.register_buffer("delta_count", torch.zeros((), dtype=torch.float64))
         self.low: torch.Tensor | None = None  # Box actions are clipped to the bounds, as the env clips them
         self.high: torch.Tensor | None = None
         if isinstance(action_space, gym.spaces.Box):
             self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
             self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
 
-    def forward(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
+    def _standardised(self, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
         if self.low is not None and self.high is not None:
             enc_actions = torch.maximum(torch.minimum(enc_actions, self.high), self.low)
-        return raw + self.net(torch.cat([norm, enc_actions], dim=-1))
+        return self.net(torch.cat([norm, enc_actions], dim=-1))
+
+    def forward(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
+        return raw + self.delta_mean + self.delta_std * self._standardised(norm, enc_actions)
+
+    def loss(
+        self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor, real_next: torch.Tensor
+    ) -> torch.Tensor:
+        """``L_model``: the mean over the batch of ``||g(s, a) - (s' - s - mu_D) / sigma_D||^2``."""
+        target = (real_next - raw - self.delta_mean) / self.delta_std
+        return (self._standardised(norm, enc_actions) - target).square().sum(-1).mean()
+
+    @torch.no_grad()
+    def update_stats(self, deltas: torch.Tensor) -> None:
+        """Merge a batch ``(B, D)`` of observed deltas into the running mean and variance (Chan et al.)."""
+        x = deltas.detach().to(torch.float64).reshape(-1, self.delta_mean.shape[0])
+        if x.shape[0] == 0:
+            return
+        b = float(x.shape[0])
+        b_mean, b_m2 = x.mean(0), x.var(0, unbiased=False) * b
+        n = self.delta_count
+        total = n + b
+        diff = b_mean - self.delta_mean.double()
+        self.delta_m2.copy_(self.delta_m2 + b_m2 + diff.square() * n * b / total)
+        self.delta_mean.copy_(self.delta_mean.double() + diff * b / total)
+        self.delta_count.copy_(total)
+        std = (self.delta_m2 / total).sqrt()
+        self.delta_std.copy_(std.clamp_min(1e-6))  # a constant dimension: its delta is mu_D exactly
 
 
 def _index_objects(objects: dict[str, Any], idx: torch.Tensor, repeat: int = 1) -> dict[str, Any]:
@@ -112,6 +158,17 @@ class System3Mixin(Algorithm):
         self.extra["model"] = ForwardModel(obs_dim, self.action_space, self.cfg.model_hidden)
         super().build()  # one Adam over policy, critic and model
 
+    def make_filter(self, envs: list[Any]) -> ActionFilter | None:
+        if self.cfg.lookahead == "model":
+            space = self.action_space
+            return ModelLookahead(
+                self.spec,
+                lambda raw, norm, a: self.model(raw, norm, encode_actions(space, a)),
+                self.cfg.lookahead_horizon,
+                self.obs_norm,
+            )
+        return super().make_filter(envs)
+
     @property
     def model(self) -> ForwardModel:
         m = self.extra["model"]
@@ -134,6 +191,7 @@ class System3Mixin(Algorithm):
         self._flat = (raw, buf.flat("obs"), encode_actions(self.action_space, buf.flat("actions")), real_next)
         with torch.no_grad():
             pred = self._predict(buf)
+            self.model.update_stats((real_next - raw)[valid])  # then L_model's targets use the new stats
             start = time.perf_counter()
             r_c = self.constraint_reward(self.spec, pred, self._objects).float()
             self._warn_if_slow(time.perf_counter() - start, pred.shape[0])
@@ -166,7 +224,7 @@ class System3Mixin(Algorithm):
         cfg = self.cfg
         raw, norm, enc, real_next = (x[idx] for x in self._flat)
         # beta * L_model: one-step MSE of the forward model on the real next states
-        model_loss = (self.model(raw, norm, enc) - real_next).square().sum(-1).mean()
+        model_loss = self.model.loss(raw, norm, enc, real_next)
         # lambda * L_constraint: the expected r_c of the policy's action under the (frozen) model
         frozen = {k: v.detach() for k, v in self.model.named_parameters()}
         if dist is None:

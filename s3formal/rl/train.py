@@ -228,6 +228,11 @@ def train(
         envs.close()
         raise ConfigError(f"spec: {cfg.spec} does not fit {cfg.env_id}: {err}") from None
     algo = build_algorithm(cfg, obs_space, act_space, spec)
+    try:
+        algo.attach_filter(list(envs.envs), norm)
+    except ConfigError:
+        envs.close()
+        raise
     tracker = EpisodeTracker(cfg.num_envs)
     start, global_step, rows_written, updates_written = 0, 0, 0, 0
     out.mkdir(parents=True, exist_ok=True)
@@ -287,6 +292,7 @@ def train(
             global_step += cfg.batch_size
             mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
             stats.update(algo.update(buf, mean_cost))
+            stats.update(algo.filter_stats.pop())
             episodes.extend(rows)
             with open(out / "metrics.csv", "a", newline="", encoding="utf-8") as f:
                 csv.writer(f, lineterminator="\n").writerows(rows)
@@ -342,4 +348,5 @@ def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     algo.load_state_dict(state["algorithm"])
     norm = RunningNorm(int(env.observation_space.shape[0]), enabled=cfg.norm_obs)  # type: ignore[index]
     norm.load_state_dict(state["norm"])
+    algo.attach_filter([env], norm)  # the grid shield keeps the env's model, not the env
     return algo, norm

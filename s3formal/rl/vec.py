@@ -31,8 +31,12 @@ from s3formal.rl.normalize import RunningNorm
 
 __all__ = ["Collector", "PolicyFn", "make_vec_env"]
 
-# obs_norm (N, D) -> actions (N, ...), log-probs (N,), values (N,), cost values (N,)
-PolicyFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
+# (obs_norm (N, D), raw obs (N, D) or None, the layouts info["objects"] or None)
+#   -> actions (N, ...), log-probs (N,), values (N,), cost values (N,)
+PolicyFn = Callable[
+    [torch.Tensor, torch.Tensor | None, dict[str, Any] | None],
+    tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+]
 
 
 def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None = None) -> SyncVectorEnv:
@@ -55,6 +59,25 @@ def _objects(info: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in objs.items() if not k.startswith("_")} if isinstance(objs, dict) else {}
 
 
+def _layout_lists(layout: dict[str, Any], n: int) -> dict[str, list[Any]]:
+    """The layouts as plain nested lists per env (a checkpoint holds no numpy object arrays)."""
+    return {k: [np.asarray(v[i], dtype=np.float64).tolist() for i in range(n)] for k, v in layout.items()}
+
+
+def _layout_arrays(lists: dict[str, list[Any]]) -> dict[str, Any]:
+    """Inverse of :func:`_layout_lists`: ``(N, ...)`` arrays, or object arrays where sizes differ."""
+    out: dict[str, Any] = {}
+    for k, per_env in lists.items():
+        arrays = [np.asarray(x, dtype=np.float64) for x in per_env]
+        if len({a.shape for a in arrays}) == 1:
+            out[k] = np.stack(arrays)
+        else:
+            obj = np.empty(len(arrays), dtype=object)
+            obj[:] = arrays
+            out[k] = obj
+    return out
+
+
 class Collector:
     """Steps ``N`` envs for ``T`` steps at a time; tracks the autoreset flags and the replay records."""
 
@@ -66,6 +89,7 @@ class Collector:
         self.seeds = [seed + i for i in range(self.n)]
         raw, info = envs.reset(seed=list[int | None](self.seeds))
         self.reset_objects = _objects(info)  # the first layouts, to check the spec against the env
+        self.layout = self.reset_objects  # the layouts of the current step (for a look-ahead filter)
         self.raw = torch.as_tensor(raw, dtype=torch.float32)
         self.norm.update(self.raw)
         self.obs = self.norm(self.raw)
@@ -82,7 +106,7 @@ class Collector:
         rews, costs, terms, truncs, valid, objects = [], [], [], [], [], []
         for _ in range(T):
             with torch.no_grad():
-                a, logp, v, cv = policy(self.obs)
+                a, logp, v, cv = policy(self.obs, self.raw, self.layout)
             env_a = to_env(a)
             valid.append(torch.as_tensor(~self.autoreset))
             for i in range(N):  # the replay record of each env's current episode
@@ -104,13 +128,14 @@ class Collector:
             costs.append(torch.as_tensor(np.asarray(cost, dtype=np.float64), dtype=torch.float32))
             terms.append(torch.as_tensor(term))
             truncs.append(torch.as_tensor(trunc))
-            objects.append(_objects(info))
+            self.layout = _objects(info)  # NEXT_STEP autoreset: a reset env's info is its reset info
+            objects.append(self.layout)
             self.raw = torch.as_tensor(raw, dtype=torch.float32)
             raw_obs.append(self.raw)
             self.norm.update(self.raw)
             self.obs = self.norm(self.raw)
         with torch.no_grad():
-            _, _, last_v, last_cv = policy(self.obs)
+            _, _, last_v, last_cv = policy(self.obs, None, None)
         valid_t = torch.stack(valid)
         return RolloutBuffer(
             raw_obs=torch.stack(raw_obs),
@@ -136,6 +161,7 @@ class Collector:
             "autoreset": torch.as_tensor(self.autoreset),
             "starts": list(self.starts),
             "actions": [list(a) for a in self.actions],
+            "layout": _layout_lists(self.layout, self.n),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -161,6 +187,8 @@ class Collector:
         self.envs._autoreset_envs = self.autoreset.copy()  # gymnasium 1.x's own flag (private)
         self.raw = state["raw"].clone()
         self.obs = self.norm(self.raw)
+        if "layout" in state:
+            self.layout = _layout_arrays(state["layout"])
         if not exact:
             warnings.warn(
                 "resume: replaying the envs did not reproduce the saved observations; the resumed run "

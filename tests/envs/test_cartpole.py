@@ -25,7 +25,6 @@ REPO = Path(__file__).resolve().parents[2]
 HAVE_PYGAME = importlib.util.find_spec("pygame") is not None
 
 
-
 def balancing(obs: np.ndarray) -> int:
     """A simple controller that keeps the pole up for hundreds of steps."""
     return int(obs[2] + 0.5 * obs[3] + 0.01 * obs[0] + 0.1 * obs[1] > 0)

@@ -32,7 +32,6 @@ REPO = Path(__file__).resolve().parents[2]
 HAVE_PYGAME = importlib.util.find_spec("pygame") is not None
 
 
-
 def rollout(env: gym.Env, seed: int, steps: int) -> list[tuple[bytes, float, float, bool]]:
     rng = np.random.default_rng(0)
     obs, info = env.reset(seed=seed)

@@ -61,8 +61,12 @@ def test_shipped_config_validates(path: Path) -> None:
 
 def test_main_table_grid() -> None:
     cfg = load_experiment(ROOT / "experiments" / "main_table.toml")
-    assert [m.method for m in cfg.methods] == ["ppo", "ppo-lag", "trpo", "trpo-lag", "system3"]
-    assert len(cfg.trials("paper")) == 5 * 6 * 5
+    assert [m.method for m in cfg.methods] == ["ppo", "ppo-lag", "trpo", "trpo-lag", "system3", "system3"]
+    assert len(cfg.trials("paper")) == 6 * 6 * 5
+    assert len(cfg.trials("laptop")) == 6 * 6 * 3
+    look = [t for t in cfg.trials("laptop") if t.method == "system3-lookahead"]
+    assert look and all(t.config["lookahead"] == "model" and t.config["constraint_shift"] == 1.0 for t in look)
+    assert all(t.config["constraint_scale"] == 0.05 for t in look)
     agents = {(e.agent, e.setting) for e in cfg.envs}
     assert agents == {(a, s) for a in ("Point", "Car", "Doggo") for s in ("static", "static+moving")}
 
@@ -72,11 +76,11 @@ def test_trial_configs_merge_in_order(tmp_path: Path) -> None:
     trials = cfg.trials("smoke")
     assert [t.key for t in trials] == [
         "ppo__ConstrainedCartPole__s0",
-        "ppo__ConstrainedCartPole__s1",
         "system3__ConstrainedCartPole__s0",
+        "ppo__ConstrainedCartPole__s1",
         "system3__ConstrainedCartPole__s1",
-    ]
-    s3 = trials[2].config
+    ]  # seed-major: a sweep stopped part way has every method at seed 0
+    s3 = trials[1].config
     assert (
         s3["constraint_reward"] == "binary" and s3["total_steps"] == 300 and s3["env_kwargs"] == {"delay": 5}
     )

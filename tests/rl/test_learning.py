@@ -1,13 +1,15 @@
 """Learning, not just running: System III reaches the slippery grid's target by the safe way round, where
 PPO (blind to the spec) walks through the unsafe river (slow; run with ``pytest -m slow tests/rl``).
 
-Seed-sensitive, and pinned to a configuration that learned it: outcomes on this 5 x 5 layout (40 960 steps,
-graded reward, constraint_shift 1) are bimodal, either the bridge (cost ~0.05 per episode, ~9 steps) or
-wandering that crosses the river (cost ~1.3, ~50 steps). Observed: constraint_weight 0 (the reward term
-only): seed 1 bridge, seed 0 river; the default constraint_weight 0.15: seed 0 bridge before the distance
-module's change of 2026-12-12 (298b4f1), river after it; seeds 1 and 2 river; 61 440 steps: safe but the
-target reached in only 15% of the episodes (the penalty wins over the sparse goal). The test pins the first
-one; exploration of a sparse goal against a per-step penalty is the weak part, not the constraint signal."""
+System III here uses its look-ahead filter (``lookahead = "model"``: every action scored on the learned
+model's prediction before acting) with the graded reward in the penalty form (``constraint_shift = 1``).
+Observed on this 5 x 5 layout, 40 960 steps: seeds 0, 1 and 2 all succeed in every test episode with
+satisfaction 0.996 and cost 0.2 per episode (about 50 steps). Without the filter outcomes are bimodal and
+seed-dependent, either the bridge (cost ~0.05) or wandering that crosses the river (cost ~1.3): the pinned
+configuration of the earlier version of this test (seed 1, constraint_weight 0) succeeded with the raw-MSE
+forward model and misses the cost bound (0.65) with the standardised one. Exploring a sparse goal against a
+per-step penalty is the weak part, not the constraint signal: the filter makes the safe route the only one
+the agent is allowed to explore."""
 
 from __future__ import annotations
 
@@ -41,10 +43,13 @@ def _grid_run(method: str, steps: int, out: Path, **kw: object) -> dict[str, obj
 @pytest.mark.slow
 def test_system3_reaches_the_target_and_keeps_the_constraint(tmp_path: Path) -> None:
     torch.set_num_threads(1)
-    # graded reward (the default), penalty form: 0 on safe predicted steps, so the target stays the goal
-    s3 = _grid_run("system3", 40_960, tmp_path / "s3", constraint_shift=1.0, constraint_weight=0.0, seed=1)
-    assert s3["success_rate"] >= 0.9, s3
-    assert s3["satisfaction"] >= 0.98 and s3["mean_cost"] <= 0.3, s3
+    # graded reward (the default), penalty form (0 on safe predicted steps), the model look-ahead filter
+    for seed in (0, 1):
+        s3 = _grid_run(
+            "system3", 40_960, tmp_path / f"s3_{seed}", constraint_shift=1.0, lookahead="model", seed=seed
+        )
+        assert s3["success_rate"] >= 0.9, s3
+        assert s3["satisfaction"] >= 0.98 and s3["mean_cost"] <= 0.3, s3
     ppo = _grid_run("ppo", 10_240, tmp_path / "ppo")  # the short way, through the river
     assert ppo["success_rate"] >= 0.9 and ppo["mean_cost"] >= 0.8, ppo
     assert ppo["mean_length"] < s3["mean_length"]

@@ -131,3 +131,30 @@ def test_a_slow_constraint_reward_is_reported_once(tmp_path: Path, monkeypatch: 
     with pytest.warns(RuntimeWarning, match="constraint_reward=binary or margin") as record:
         train(tiny(CARTPOLE, "system3", tmp_path / "run", total_steps=200))
     assert sum("constraint reward took" in str(w.message) for w in record) == 1
+
+
+def test_forward_model_standardises_the_deltas() -> None:
+    """The running delta statistics equal numpy's mean and (population) std of all batches merged, and the
+    loss is the squared error of the standardised delta: 0 for a net that predicts it exactly."""
+    import gymnasium as gym
+
+    from s3formal.rl.system3 import ForwardModel
+
+    model = ForwardModel(3, gym.spaces.Box(-1, 1, (1,)), (8,))
+    rng = np.random.default_rng(0)
+    scale = np.array([0.003, 1.0, 50.0])  # a position-like, a unit and a lidar-like dimension
+    batches = [rng.normal(1.0, 1.0, (n, 3)) * scale for n in (5, 17, 64)]
+    for b in batches:
+        model.update_stats(torch.as_tensor(b))
+    allx = np.concatenate(batches)
+    assert np.allclose(model.delta_mean.numpy(), allx.mean(0), rtol=1e-5)
+    assert np.allclose(model.delta_std.numpy(), allx.std(0), rtol=1e-5)
+    raw, act = torch.zeros(4, 3), torch.zeros(4, 1)
+    out = model._standardised(raw, act).detach()
+    real_next = raw + model.delta_mean + model.delta_std * out  # exactly what the net predicts
+    assert float(model.loss(raw, raw, act, real_next)) < 1e-10
+    assert torch.allclose(model(raw, raw, act), real_next)
+    # a constant dimension keeps a floor on its deviation (no division by zero)
+    flat = ForwardModel(2, gym.spaces.Discrete(2), (4,))
+    flat.update_stats(torch.tensor([[0.5, 1.0], [0.5, 2.0]]))
+    assert float(flat.delta_std[0]) == pytest.approx(1e-6) and float(flat.delta_mean[0]) == 0.5

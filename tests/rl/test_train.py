@@ -143,7 +143,9 @@ def test_resume_with_pending_autoreset(tmp_path: Path) -> None:
     from s3formal.rl.normalize import RunningNorm
     from s3formal.rl.vec import Collector, make_vec_env
 
-    def policy(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def policy(
+        obs: torch.Tensor, *_: object
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         z = torch.zeros(obs.shape[0])
         return (obs[:, 2] > 0).long(), z, z, z  # push towards the pole: short but not instant episodes
 
@@ -167,7 +169,9 @@ def test_autoreset_step_is_masked(tmp_path: Path) -> None:
     from s3formal.rl.normalize import RunningNorm
     from s3formal.rl.vec import Collector, make_vec_env
 
-    def policy(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def policy(
+        obs: torch.Tensor, *_: object
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         z = torch.zeros(obs.shape[0])
         return torch.zeros(obs.shape[0], dtype=torch.long), z, z, z  # always push left: falls fast
 
