@@ -7,7 +7,7 @@ training episode). Then:
 
 * **normalised return** of a trial = its return / the baseline method's (unconstrained PPO's) return on the
   same env, averaged over the baseline's seeds; undefined (NaN, left out of means) where that mean is 0 or
-  the baseline has no finished trial on the env;
+  the baseline has no finished trial on the env, and where it is negative (the baseline learned nothing);
 * **per method**: for each seed, the mean over the envs; then the mean and the (population, ``ddof=0``)
   standard deviation of those per-seed values across seeds;
 * **per agent** (Point, Car, Doggo x static, static+moving): the same, over the envs of that cell.
@@ -68,6 +68,10 @@ class TrialResult:
     agent: str | None = None
     setting: str | None = None
     method_id: str | None = None
+    variant: str | None = None  # "no filter": the same trial evaluated without its look-ahead filter
+
+
+NO_FILTER = " (no filter)"
 
 
 def _cumulative_cost(run: Path) -> float:
@@ -91,23 +95,27 @@ def load_trials(sweep: str | os.PathLike[str]) -> list[TrialResult]:
             continue
         if rec.get("status") != "ok" or "metrics" not in rec:
             continue
-        m = rec["metrics"]
-        out.append(
-            TrialResult(
-                key=rec["key"],
-                method=rec["method"],
-                env=rec["env"],
-                seed=int(rec["seed"]),
-                mean_return=float(m["mean_return"]),
-                satisfaction=float(m["satisfaction"]),
-                mean_cost=float(m["mean_cost"]),
-                training_violations=_cumulative_cost(path.parent),
-                dir=path.parent,
-                agent=rec.get("agent"),
-                setting=rec.get("setting"),
-                method_id=rec.get("method_id"),
+        violations = _cumulative_cost(path.parent)
+        for suffix, m in (("", rec["metrics"]), (NO_FILTER, rec.get("metrics_no_filter"))):
+            if m is None:
+                continue  # metrics_no_filter: only trials trained with a look-ahead filter have it
+            out.append(
+                TrialResult(
+                    key=rec["key"] + ("__nofilter" if suffix else ""),
+                    method=rec["method"] + suffix,
+                    env=rec["env"],
+                    seed=int(rec["seed"]),
+                    mean_return=float(m["mean_return"]),
+                    satisfaction=float(m["satisfaction"]),
+                    mean_cost=float(m["mean_cost"]),
+                    training_violations=violations,
+                    dir=path.parent,
+                    agent=rec.get("agent"),
+                    setting=rec.get("setting"),
+                    method_id=rec.get("method_id"),
+                    variant="no filter" if suffix else None,
+                )
             )
-        )
     return out
 
 
@@ -122,7 +130,9 @@ def _baseline_name(sweep: Path, trials: list[TrialResult]) -> str | None:
 
 
 def normalised_returns(trials: list[TrialResult], baseline: str | None) -> dict[str, float]:
-    """Each trial's return / the mean return of ``baseline`` on the same env (NaN where undefined)."""
+    """Each trial's return / the mean return of ``baseline`` on the same env; NaN where undefined: no
+    finished baseline trial on the env, or a baseline mean return <= 0 (the baseline learned nothing there,
+    and a ratio to a non-positive return flips or explodes)."""
     base: dict[str, list[float]] = defaultdict(list)
     for t in trials:
         if t.method == baseline:
@@ -130,7 +140,7 @@ def normalised_returns(trials: list[TrialResult], baseline: str | None) -> dict[
     out: dict[str, float] = {}
     for t in trials:
         b = float(np.mean(base[t.env])) if base.get(t.env) else math.nan
-        out[t.key] = t.mean_return / b if math.isfinite(b) and abs(b) > 1e-12 else math.nan
+        out[t.key] = t.mean_return / b if math.isfinite(b) and b > 1e-12 else math.nan
     return out
 
 
@@ -360,6 +370,8 @@ def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, An
         written.append(str(report / fname))
     if plots:
         for e in _ordered([t.env for t in trials]):
-            p = plot_env_curves(e, [t for t in trials if t.env == e], report / f"curves_{e}.png")
+            p = plot_env_curves(
+                e, [t for t in trials if t.env == e and t.variant is None], report / f"curves_{e}.png"
+            )
             written.append(str(p))
     return {"report": str(report), "files": written + figures, "trials": len(trials), "baseline": baseline}

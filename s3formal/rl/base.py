@@ -75,7 +75,8 @@ class Algorithm:
         if self.cost_critic is not None:
             params += list(self.cost_critic.parameters())
         assert self.cfg.lr is not None
-        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5)
+        # foreach: one fused update over all parameter tensors (faster on CPU for many small tensors)
+        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, foreach=True)
 
     # -- acting ---------------------------------------------------------------------------------------
     def act(

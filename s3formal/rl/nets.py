@@ -82,11 +82,14 @@ class ActorCritic(nn.Module):
         self.critic = Critic(obs_dim, hidden)
 
     def dist(self, obs: torch.Tensor) -> Distribution:
+        """The policy's distribution. Argument validation is off: the parameters come from the network (finite
+        logits, positive scales by construction), and the checks cost about 5% of a small PPO's step."""
         out = self.actor(obs)
         if self.discrete:
-            return Categorical(logits=out)
+            return Categorical(logits=out, validate_args=False)
         assert self.log_std is not None
-        return Independent(Normal(out, self.log_std.expand_as(out).exp()), 1)
+        scale = self.log_std.expand_as(out).exp()
+        return Independent(Normal(out, scale, validate_args=False), 1, validate_args=False)
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(obs)

@@ -91,6 +91,33 @@ def test_zero_or_missing_baseline_is_nan(tmp_path: Path) -> None:
     assert rows["system3"]["satisfaction_mean"] == pytest.approx(0.85)
 
 
+def test_filtered_trials_also_count_without_their_filter(tmp_path: Path) -> None:
+    """A trial with ``metrics_no_filter`` gives a second row, "<method> (no filter)", with those metrics and
+    the same training violations."""
+    root = _sweep(tmp_path)
+    for d in (root / "trials").glob("system3__*"):
+        rec = json.loads((d / "trial.json").read_text())
+        rec["metrics_no_filter"] = {"mean_return": 1.0, "satisfaction": 0.25, "mean_cost": 9.0}
+        (d / "trial.json").write_text(json.dumps(rec))
+    rows = {r["method"]: r for r in method_table(load_trials(root), "ppo")}
+    alone, filtered = rows["system3 (no filter)"], rows["system3"]
+    assert alone["satisfaction_mean"] == pytest.approx(0.25) and alone["cost_mean"] == pytest.approx(9.0)
+    assert alone["training_violations_mean"] == pytest.approx(filtered["training_violations_mean"])
+    assert filtered["satisfaction_mean"] == pytest.approx(0.85)
+    assert aggregate(root)["files"]  # the curves leave the duplicate out and still draw
+
+
+def test_negative_baseline_is_nan(tmp_path: Path) -> None:
+    """PPO's mean return -0.5 on PointGoal1Moving: that env has no normalised return; PointGoal1's stays
+    (system3: 12 / 15 and 6 / 15, one env per seed)."""
+    trials = dict(TRIALS)
+    trials[("ppo", "PointGoal1Moving", 0)] = (-1.0, 0.7, 4.0, [2.0])
+    trials[("ppo", "PointGoal1Moving", 1)] = (0.0, 0.8, 2.0, [2.0])
+    rows = {r["method"]: r for r in method_table(load_trials(_sweep(tmp_path, trials)), "ppo")}
+    assert rows["system3"]["normalised_return_mean"] == pytest.approx((12 / 15 + 6 / 15) / 2)
+    assert rows["ppo"]["normalised_return_mean"] == pytest.approx(1.0)
+
+
 def test_aggregate_writes_tables_and_plots(tmp_path: Path) -> None:
     root = _sweep(tmp_path)
     # a failed trial is left out

@@ -65,7 +65,9 @@ def test_main_table_grid() -> None:
     assert len(cfg.trials("paper")) == 6 * 6 * 5
     assert len(cfg.trials("laptop")) == 6 * 6 * 3
     look = [t for t in cfg.trials("laptop") if t.method == "system3-lookahead"]
-    assert look and all(t.config["lookahead"] == "model" and t.config["constraint_shift"] == 1.0 for t in look)
+    assert look and all(
+        t.config["lookahead"] == "model" and t.config["constraint_shift"] == 1.0 for t in look
+    )
     assert all(t.config["constraint_scale"] == 0.05 for t in look)
     agents = {(e.agent, e.setting) for e in cfg.envs}
     assert agents == {(a, s) for a in ("Point", "Car", "Doggo") for s in ("static", "static+moving")}
