@@ -8,9 +8,11 @@ with its ratio against a baseline measured in the same run (the machine is noisy
 * our PPO on ``s3formal/ConstrainedCartPole-v0``, steps/s with 1 env and 8 envs, against SB3's PPO with the
   same hyper-parameters (n_steps 128, minibatch = batch / 4, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
   clip 0.2, separate tanh (64, 64) policy and value nets), when stable-baselines3 is installed;
-* System III steps/s on PointGoal1 (from the first measurement).
+* System III steps/s on PointGoal1 (from the first measurement), and with the look-ahead filter of the
+  experiments (``lookahead = "model"``, 8 sampled actions, 10 predicted steps) for its cost.
 
-Torch runs on one thread (as training does by default). Times include collection, logging and one
+Torch runs on one thread (as training does by default). The CartPole pair is measured interleaved, twice
+(once with ``--quick``), and the best time of each side is reported. Times include collection, logging and one
 checkpoint at the end: the wall time of ``s3formal train``'s loop, after a one-update warm-up of each method
 (which pays the one-time imports of torch._dynamo and cvxpy and builds the cached cvxpy problems).
 """
@@ -110,10 +112,21 @@ def main() -> None:
         print(
             f"  System III   {s3_t * 1e3:8.3f} ms/step  {1 / s3_t:8.0f} steps/s  {ratio:.2f}x PPO ({verdict})"
         )
+        look: dict[str, Any] = {"lookahead": "model", "lookahead_horizon": 10, "constraint_scale": 0.05}
+        la_t = ours(POINT, "system3", steps, tmp, constraint_shift=1.0, **look)
+        print(
+            f"  + look-ahead {la_t * 1e3:8.3f} ms/step  {1 / la_t:8.0f} steps/s  {la_t / ppo_t:.2f}x PPO "
+            "(8 sampled actions x 10 predicted steps per step; the experiments' setting)"
+        )
         print("\nPPO on ConstrainedCartPole-v0 (n_steps 128, 10 epochs, minibatch = batch / 4)")
+        reps = 1 if args.quick else 2  # interleaved, best of each: both see the same machine state
         for n in (1, 8):
-            mine = ours(CARTPOLE, "ppo", steps, tmp, num_envs=n)
-            theirs = sb3(CARTPOLE[0], steps, n)
+            mine_all, theirs_all = [], []
+            for _ in range(reps):
+                mine_all.append(ours(CARTPOLE, "ppo", steps, tmp, num_envs=n))
+                theirs_all.append(sb3(CARTPOLE[0], steps, n))
+            mine = min(mine_all)
+            theirs = None if theirs_all[0] is None else min(t for t in theirs_all if t is not None)
             line = f"  {n} env{'s' if n > 1 else ' '}  ours {1 / mine:8.0f} steps/s"
             if theirs is None:
                 line += "  (stable-baselines3 not installed: no comparison)"

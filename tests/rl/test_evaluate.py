@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import GRID, ROOT, tiny
+from conftest import CARTPOLE, GRID, ROOT, tiny
 
 from s3formal.cli.main import main
 from s3formal.rl.train import train
@@ -63,14 +63,27 @@ def test_plot(runs: list[Path], tmp_path: Path) -> None:
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 5000
 
 
-def test_tensorboard_missing_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    try:
-        import torch.utils.tensorboard  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("tensorboard is installed")
+def test_tensorboard_missing_is_a_clear_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # as if tensorboard were absent
     args = ["train", "--env", GRID[0], "--spec", GRID[1], "--method", "ppo", "--steps", "100"]
     assert main([*args, "--out", str(tmp_path / "r"), "--tensorboard"]) == 2
     assert "tensorboard: logging to TensorBoard needs the tensorboard package" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+
+
+def test_tensorboard_logs_updates_and_episodes(tmp_path: Path) -> None:
+    """With tensorboard installed (the dev extra), ``--tensorboard`` writes event files holding every update's
+    statistics and the episodes' return, cost and satisfaction."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    args = ["train", "--env", CARTPOLE[0], "--spec", CARTPOLE[1], "--method", "system3", "--steps", "1024"]
+    assert main([*args, "--out", str(tmp_path / "r"), "--tensorboard", "--no-progress"]) == 0
+    acc = EventAccumulator(str(tmp_path / "r" / "tensorboard"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"episode/return", "episode/cost", "episode/satisfaction_rate", "model/mse", "loss/policy"} <= tags
+    updates = (tmp_path / "r" / "updates.jsonl").read_text().splitlines()
+    assert len(acc.Scalars("model/mse")) == len(updates)
