@@ -116,7 +116,28 @@ def load_trials(sweep: str | os.PathLike[str]) -> list[TrialResult]:
                     variant="no filter" if suffix else None,
                 )
             )
-    return out
+    return sorted(out, key=_order_key(Path(sweep)))
+
+
+def _order_key(sweep: Path) -> Any:
+    """Sort trials as the experiment lists its methods and envs (each method's "no filter" row after it),
+    then by seed; names the experiment does not list come after, alphabetically."""
+    methods: list[str] = []
+    envs: list[str] = []
+    try:
+        exp = json.loads((sweep / "experiment.json").read_text(encoding="utf-8"))["experiment"]
+        methods = [m["name"] for m in exp.get("methods", [])]
+        envs = [e["name"] for e in exp.get("envs", [])]
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+
+    def key(t: TrialResult) -> tuple[Any, ...]:
+        base = t.method.removesuffix(NO_FILTER)
+        mi = methods.index(base) if base in methods else len(methods)
+        ei = envs.index(t.env) if t.env in envs else len(envs)
+        return (mi, base, t.variant is not None, ei, t.env, t.seed)
+
+    return key
 
 
 def _baseline_name(sweep: Path, trials: list[TrialResult]) -> str | None:

@@ -6,7 +6,9 @@ spec, and prefers actions for which it does. Two models (``TrainConfig.lookahead
 * ``"model"``: System III's learned forward model ``f(s, a)``, rolled out ``H = lookahead_horizon`` steps
   with the candidate held, ``s_1 = f(s, a), s_{h+1} = f(s_h, a)``; an action is *acceptable* when the spec's
   margin is positive on every predicted state, ``min_h rho(s_h, L) > 0`` (by sign soundness each prediction
-  then satisfies the spec), and its *score* is that smallest margin. ``L`` is the layout of the current step
+  then satisfies the spec), and its *score* is the mean violation ``mean_h min(rho(s_h, L), 0)`` (0 for an
+  acceptable candidate): when nothing is acceptable, the candidate that leaves a hazard sooner, or enters
+  it later and less deeply, wins. ``L`` is the layout of the current step
   (``info["objects"]``); moving objects are taken as standing still over the horizon. ``H > 1`` matters for
   robots with momentum: one step of a world's physics moves the robot about 0.005, so the next state hardly
   depends on the action and a one-step look-ahead can seldom steer away from a hazard.
@@ -22,8 +24,12 @@ Selection, for ``N`` envs at once (one batched model and spec call over every ca
   deterministic) is kept when acceptable; otherwise the action is drawn from the policy restricted to the
   acceptable actions, ``pi(a | s) [a ok] / sum_b pi(b | s) [b ok]`` (its mode when deterministic); when no
   action is acceptable, the one with the best score.
-* ``Box`` actions: ``samples`` candidates, the proposal first, then ``samples - 1`` further samples of the
-  policy; the first acceptable one, else the one with the best score.
+* ``Box`` actions: ``samples`` candidates, the proposal first, then ``samples // 2 - 1`` further samples of
+  the policy, then ``samples - samples // 2`` actions drawn uniformly from the action box; the first
+  acceptable one (so the policy's own samples are preferred), else the one with the best score. The uniform
+  half keeps alternatives (braking, turning away) on offer when the policy has become nearly deterministic:
+  with policy samples alone the candidates collapse onto the proposal as the policy's spread shrinks, and
+  in our PointGoal1 runs the filter then found no acceptable candidate in a quarter of the steps.
 
 Effect on learning. The rollout stores the executed action and its log-probability under the policy,
 ``log pi_old(a | s)``. The executed actions follow the filtered distribution ``q(a | s)``, not ``pi_old``, so
@@ -121,8 +127,10 @@ class ModelLookahead:
         m = len(states)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * M, D), one spec call over all of them
         rep = {k: _take({k: v}, torch.arange(env.shape[0]).repeat(m))[k] for k, v in objects.items()}
-        margin = self.spec.margin(pred, rep).reshape(m, -1).min(0).values
-        return margin > 0, margin
+        margin = self.spec.margin(pred, rep).reshape(m, -1)  # (H, M)
+        # acceptable: safe on every predicted state; score (used when nothing is acceptable): the mean
+        # violation over the horizon, so that leaving a hazard sooner, or entering it later, ranks higher
+        return margin.min(0).values > 0, margin.clamp(max=0.0).mean(0)
 
 
 class GridShield:
@@ -192,6 +200,22 @@ class FilterStats:
         return out
 
 
+def _box_candidates(dist: Distribution, space: gym.Space, k: int, shape: torch.Size) -> list[torch.Tensor]:
+    """The ``k - 1`` candidates after the proposal: ``k // 2 - 1`` policy samples, then ``k - k // 2``
+    uniform draws from the action box (policy samples where the box is unbounded)."""
+    n_policy, n_uniform = max(k // 2 - 1, 0), (k - k // 2 if k > 1 else 0)
+    out = [dist.sample((n_policy,))] if n_policy else []
+    if n_uniform:
+        assert isinstance(space, gym.spaces.Box)
+        low = torch.as_tensor(space.low, dtype=torch.float32).reshape(-1)
+        high = torch.as_tensor(space.high, dtype=torch.float32).reshape(-1)
+        if bool(torch.isfinite(low).all() and torch.isfinite(high).all()):
+            out.append(low + (high - low) * torch.rand(n_uniform, *shape))
+        else:
+            out.append(dist.sample((n_uniform,)))
+    return out
+
+
 def select_actions(
     filt: ActionFilter,
     dist: Distribution,
@@ -228,9 +252,7 @@ def select_actions(
     else:
         k = max(int(samples), 1)
         proposal = dist.mean if deterministic else dist.sample()
-        cand = (
-            proposal[None] if k == 1 else torch.cat([proposal[None], dist.sample((k - 1,))], 0)
-        )  # (K, N, d)
+        cand = torch.cat([proposal[None], *_box_candidates(dist, action_space, k, proposal.shape)], 0)
         env = torch.arange(n_env).repeat(k)
         flat = cand.reshape(k * n_env, *cand.shape[2:])
         ok, score = filt.assess(env, raw[env], norm[env], flat, layout)

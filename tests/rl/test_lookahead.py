@@ -58,7 +58,8 @@ def test_box_takes_the_first_acceptable_candidate_else_the_best_score() -> None:
     )
     torch.manual_seed(1)
     proposal = dist.sample()
-    cand = torch.cat([proposal[None], dist.sample((15,))], 0)[:, :, 0]  # the same draws, (16, 3)
+    more = dist.sample((7,))  # the same draws: 7 more policy samples, then 8 uniform ones in [-5, 5]
+    cand = torch.cat([proposal[None], more, -5.0 + 10.0 * torch.rand(8, 3, 1)], 0)[:, :, 0]  # (16, 3)
     assert rule.calls == 1  # one batched call for every candidate of every env
     first_ok = int(torch.nonzero(cand[:, 0] > 1.0)[0])
     assert float(chosen[0, 0]) == float(cand[first_ok, 0])
@@ -136,7 +137,7 @@ def test_exact_needs_a_known_model_and_model_needs_system3(tmp_path: Path) -> No
 
 def test_model_lookahead_scores_the_held_action_over_the_horizon() -> None:
     """A 1-D toy: s' = s + a, the spec s <= 1; from s = 0 the action 0.4 is safe for two steps (0.4, 0.8)
-    and unsafe for three (1.2): its score is the smallest margin on the predicted states."""
+    and unsafe for three (1.2)."""
     p = ROOT / "tests" / "rl" / "data" / "toy_line.s3"
     spec = CompiledSpec(load_spec(p))
     raw = torch.zeros(2, 1)
@@ -146,7 +147,8 @@ def test_model_lookahead_scores_the_held_action_over_the_horizon() -> None:
         look = ModelLookahead(spec, lambda s, n, a: s + a, horizon)
         ok, score = look.assess(env, raw, raw, actions, {})
         assert ok.tolist() == expected
-    assert torch.allclose(score, torch.tensor([1.0 - 1.2, 1.0 + 0.1], dtype=score.dtype))
+    # the score is the mean violation over the horizon: margins 0.6, 0.2, -0.2 -> -0.2 / 3; never violated -> 0
+    assert torch.allclose(score, torch.tensor([-0.2 / 3, 0.0], dtype=score.dtype))
 
 
 def test_shield_cuts_training_violations_on_the_grid(tmp_path: Path) -> None:
