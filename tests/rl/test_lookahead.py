@@ -147,7 +147,7 @@ def test_model_lookahead_scores_the_held_action_over_the_horizon() -> None:
         look = ModelLookahead(spec, lambda s, n, a: s + a, horizon)
         ok, score = look.assess(env, raw, raw, actions, {})
         assert ok.tolist() == expected
-    # the score is the mean violation over the horizon: margins 0.6, 0.2, -0.2 -> -0.2 / 3; never violated -> 0
+    # the score is the mean violation over the horizon: margins 0.6, 0.2, -0.2 -> -0.2 / 3; safe -> 0
     assert torch.allclose(score, torch.tensor([-0.2 / 3, 0.0], dtype=score.dtype))
 
 
