@@ -13,8 +13,8 @@ training episode). Then:
 * **per agent** (Point, Car, Doggo x static, static+moving): the same, over the envs of that cell.
 
 Everything is written into ``SWEEP/report/``: ``main_table.md`` / ``.csv``, ``per_agent.md`` / ``.csv``,
-``per_env.csv``, ``curves_<env>.png`` (return and cumulative violations during training, mean +- std
-across seeds).
+``per_env.csv``, ``summary.png`` (the main table's three columns as bars), ``curves_<env>.png`` (return
+and cumulative violations during training, mean +- std across seeds).
 """
 
 from __future__ import annotations
@@ -318,6 +318,39 @@ def _binned(step: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return out
 
 
+def plot_summary(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
+    """Bars per method, mean ± std across seeds: normalised return, constraint satisfaction at evaluation,
+    and cumulative training violations (the main table at a glance)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (
+        ("normalised_return", "normalised return"),
+        ("satisfaction", "constraint satisfaction (evaluation)"),
+        ("training_violations", "training violations (sum of episode costs)"),
+    )
+    names = [r["method"] for r in rows]
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 3, figsize=(4.2 * 3, 3.6 + 0.12 * max(len(n) for n in names)))
+    for ax, (k, title) in zip(axes, panels, strict=True):
+        mean = np.array([r[f"{k}_mean"] for r in rows], dtype=float)
+        std = np.array([r[f"{k}_std"] for r in rows], dtype=float)
+        ax.bar(x, np.nan_to_num(mean), yerr=np.nan_to_num(std), capsize=3, color="#4c72b0")
+        ax.set_xticks(x, names, rotation=35, ha="right")
+        ax.set_title(title, fontsize=10)
+        if k == "satisfaction":
+            lo = np.nanmin(mean - std) if np.isfinite(mean).any() else 0.0
+            ax.set_ylim(max(0.0, min(0.9, float(lo) - 0.02)), 1.0)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(f"{name}: mean ± std across seeds", fontsize=11)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_env_curves(env: str, trials: list[TrialResult], path: Path, bins: int = 40) -> Path:
     """Episode return and cumulative training violations against env steps, per method: mean ± std."""
     import matplotlib
@@ -390,6 +423,7 @@ def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, An
         _write_csv(rows, report / fname)
         written.append(str(report / fname))
     if plots:
+        written.append(str(plot_summary(main, report / "summary.png", name)))
         for e in _ordered([t.env for t in trials]):
             p = plot_env_curves(
                 e, [t for t in trials if t.env == e and t.variant is None], report / f"curves_{e}.png"

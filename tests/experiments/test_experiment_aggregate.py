@@ -136,9 +136,9 @@ def test_aggregate_writes_tables_and_plots(tmp_path: Path) -> None:
     agent_md = (report / "per_agent.md").read_text(encoding="utf-8")
     assert "Point static+moving" in agent_md and "0.70 ± 0.30 / 0.85 ± 0.15" in agent_md
     assert (report / "per_env.csv").is_file()
-    for env in ("PointGoal1", "PointGoal1Moving"):
-        png = report / f"curves_{env}.png"
-        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("curves_PointGoal1", "curves_PointGoal1Moving", "summary"):
+        png = report / f"{name}.png"
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(png) in out["files"]
 
 
 def test_aggregate_errors(tmp_path: Path) -> None:
