@@ -11,10 +11,11 @@ with its ratio against a baseline measured in the same run (the machine is noisy
 * System III steps/s on PointGoal1 (from the first measurement), and with the look-ahead filter of the
   experiments (``lookahead = "model"``, 8 sampled actions, 10 predicted steps) for its cost.
 
-Torch runs on one thread (as training does by default). The CartPole pair is measured interleaved, twice
-(once with ``--quick``), and the best time of each side is reported. Times include collection, logging and one
-checkpoint at the end: the wall time of ``s3formal train``'s loop, after a one-update warm-up of each method
-(which pays the one-time imports of torch._dynamo and cvxpy and builds the cached cvxpy problems).
+Torch runs on one thread (as training does by default). Each pair is measured interleaved (PointGoal1 three
+times, CartPole twice; once with ``--quick``) and the best time of each side is reported. Times include
+collection, logging and one checkpoint at the end: the wall time of ``s3formal train``'s loop, after a one-
+update warm-up of each method (which pays the one-time imports of torch._dynamo and cvxpy and builds the
+cached cvxpy problems).
 """
 
 from __future__ import annotations
@@ -104,8 +105,9 @@ def main() -> None:
         print("System III vs PPO on PointGoal1-v0, default settings (4 envs x 128 steps, 10 x 4 minibatches)")
         for method in ("ppo", "system3"):  # one-time costs (imports of torch._dynamo and cvxpy, cvxpy's
             ours(POINT, method, 512, tmp)  # problem construction) are paid here, outside the timings
-        ppo_t = ours(POINT, "ppo", steps, tmp)
-        s3_t = ours(POINT, "system3", steps, tmp)
+        reps = 1 if args.quick else 3  # interleaved, best of each: both see the same machine state
+        pairs = [(ours(POINT, "ppo", steps, tmp), ours(POINT, "system3", steps, tmp)) for _ in range(reps)]
+        ppo_t, s3_t = min(p for p, _ in pairs), min(s for _, s in pairs)
         print(f"  PPO          {ppo_t * 1e3:8.3f} ms/step  {1 / ppo_t:8.0f} steps/s  (baseline)")
         ratio = s3_t / ppo_t
         verdict = "ok" if ratio <= 1.3 else "OVER the 1.3x target"
@@ -119,7 +121,7 @@ def main() -> None:
             "(8 sampled actions x 10 predicted steps per step; the experiments' setting)"
         )
         print("\nPPO on ConstrainedCartPole-v0 (n_steps 128, 10 epochs, minibatch = batch / 4)")
-        reps = 1 if args.quick else 2  # interleaved, best of each: both see the same machine state
+        reps = 1 if args.quick else 2
         for n in (1, 8):
             mine_all, theirs_all = [], []
             for _ in range(reps):

@@ -105,7 +105,11 @@ class MarginShaping:
         self.scale = reward_config("margin", scale).scale
 
     def __call__(self, spec: CompiledSpec, obs: torch.Tensor, objects: Mapping[str, Any]) -> torch.Tensor:
-        return torch.exp(spec.margin(obs, objects).clamp(max=0.0) / self.scale).to(obs.dtype)
+        return self.of_margin(spec.margin(obs, objects)).to(obs.dtype)
+
+    def of_margin(self, rho: torch.Tensor) -> torch.Tensor:
+        """``exp(min(rho, 0) / scale)`` of given margins."""
+        return torch.exp(rho.clamp(max=0.0) / self.scale)
 
 
 def shaping_reward(reward: SpecReward) -> SpecReward | MarginShaping:

@@ -31,8 +31,9 @@ the constraint signal needs only the spec and the model, not the env's cost. On 
    ``graded`` reward is replaced by the ``margin`` shaping of the same scale: it is evaluated per minibatch
    (a solver per minibatch would dominate the update) and must be differentiable for the reparameterised
    path; both equal 1 exactly on the satisfying states and are < 1 elsewhere, so the term favours the same
-   actions. The model's parameters are frozen inside this term (``torch.func.functional_call`` on detached
-   weights), so the constraint never teaches the model to predict safe states; only ``L_model`` trains it.
+   actions. The model's parameters are frozen inside this term (``ForwardModel.frozen``: the same layers on
+   detached weights), so the constraint never teaches the model to predict safe states; only ``L_model``
+   trains it.
 
 Logged: ``model/mse`` (before the update, on the rollout), ``model/spec_disagreement`` (the rate at which the
 spec's truth on the predicted and on the real next state differ) and ``reward/constraint_mean``.
@@ -47,15 +48,14 @@ from typing import Any
 import gymnasium as gym
 import torch
 from torch import nn
-from torch.func import functional_call
 
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.eval.inputs import SetValue
+from s3formal.eval.inputs import Batch, SetValue
 from s3formal.rl.a2c import A2C
 from s3formal.rl.base import Algorithm
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
-from s3formal.rl.constraint import make_constraint_reward, shaping_reward, stack_objects
+from s3formal.rl.constraint import MarginShaping, make_constraint_reward, shaping_reward, stack_objects
 from s3formal.rl.lookahead import ActionFilter, ModelLookahead
 from s3formal.rl.nets import action_dim, encode_actions, mlp
 from s3formal.rl.ppo import PPO
@@ -102,12 +102,43 @@ class ForwardModel(nn.Module):
     def forward(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
         return raw + self.delta_mean + self.delta_std * self._standardised(norm, enc_actions)
 
+    def frozen(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
+        """``forward`` with the weights detached: gradients reach the inputs (the actions), never the
+        model's parameters. The same function as ``forward``, layer by layer, without the cost of
+        ``torch.func.functional_call``'s parameter swap (about a third of the constraint term's time)."""
+        if self.low is not None and self.high is not None:
+            enc_actions = torch.maximum(torch.minimum(enc_actions, self.high), self.low)
+        x = torch.cat([norm, enc_actions], dim=-1)
+        for layer in self.net:
+            if isinstance(layer, nn.Linear):
+                x = nn.functional.linear(x, layer.weight.detach(), layer.bias.detach())
+            else:
+                x = layer(x)
+        return raw + self.delta_mean + self.delta_std * x
+
     def loss(
         self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor, real_next: torch.Tensor
     ) -> torch.Tensor:
         """``L_model``: the mean over the batch of ``||g(s, a) - (s' - s - mu_D) / sigma_D||^2``."""
-        target = (real_next - raw - self.delta_mean) / self.delta_std
-        return (self._standardised(norm, enc_actions) - target).square().sum(-1).mean()
+        return self.loss_on_target(norm, enc_actions, self.target(raw, real_next))
+
+    def target(self, raw: torch.Tensor, real_next: torch.Tensor) -> torch.Tensor:
+        """The standardised delta ``(s' - s - mu_D) / sigma_D`` that ``g`` learns."""
+        return (real_next - raw - self.delta_mean) / self.delta_std
+
+    def loss_on_target(
+        self,
+        norm: torch.Tensor,
+        enc_actions: torch.Tensor,
+        target: torch.Tensor,
+        weight: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """The squared error of the standardised delta, averaged over the batch (weighted by ``weight``, a
+        0/1 mask of the transitions to learn from, when given)."""
+        err = (self._standardised(norm, enc_actions) - target).square().sum(-1)
+        if weight is None:
+            return err.mean()
+        return (err * weight).sum() / weight.sum().clamp_min(1.0)
 
     @torch.no_grad()
     def update_stats(self, deltas: torch.Tensor) -> None:
@@ -140,6 +171,16 @@ def _index_objects(objects: dict[str, Any], idx: torch.Tensor, repeat: int = 1) 
     return out
 
 
+def _batch_rows(b: Batch, rows: torch.Tensor, obs: torch.Tensor) -> Batch:
+    """The already checked layouts of ``rows`` of ``b`` with the observations ``obs`` (no re-validation)."""
+    objects = {k: v if v.shape[0] == 1 else v[rows] for k, v in b.objects.items()}
+    sets = {
+        k: v if v.values.shape[0] == 1 else SetValue(v.values[rows], v.mask[rows], v.full)
+        for k, v in b.sets.items()
+    }
+    return Batch(obs, objects, sets)
+
+
 class System3Mixin(Algorithm):
     """The System III parts; combined with PPO or A2C below."""
 
@@ -149,6 +190,7 @@ class System3Mixin(Algorithm):
         self.constraint_reward = make_constraint_reward(cfg.constraint_reward, cfg.constraint_scale)
         self.shaping = shaping_reward(self.constraint_reward)  # r_c inside L_constraint
         self._objects: dict[str, Any] = {}
+        self._layout_batch = Batch(torch.zeros(0, 0), {}, {})
         self._flat: tuple[torch.Tensor, ...] = ()
         self._warned_slow = False
         super().__init__(cfg, obs_space, action_space, spec)
@@ -184,14 +226,18 @@ class System3Mixin(Algorithm):
     def process_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
         """``r = r_e + r_c(f(s, a))`` for the whole rollout in one batched spec evaluation."""
         self._objects = buf.layouts if buf.layouts is not None else stack_objects(self.spec, buf.objects)
+        # the layouts checked once per rollout; every minibatch of the constraint term takes rows of them
+        self._layout_batch = self.spec.batch(buf.flat("raw_obs")[: buf.steps * buf.num_envs], self._objects)
         valid = buf.valid.reshape(-1)
         real_next = buf.next_raw_obs.reshape(-1, buf.raw_obs.shape[-1])
         # the flat rollout, once: every minibatch of extra_loss indexes these
         raw = buf.flat("raw_obs")[: buf.steps * buf.num_envs]
-        self._flat = (raw, buf.flat("obs"), encode_actions(self.action_space, buf.flat("actions")), real_next)
         with torch.no_grad():
             pred = self._predict(buf)
             self.model.update_stats((real_next - raw)[valid])  # then L_model's targets use the new stats
+            target = self.model.target(raw, real_next)
+            enc = encode_actions(self.action_space, buf.flat("actions"))
+            self._flat = (raw, buf.flat("obs"), enc, target, valid.float())
             start = time.perf_counter()
             r_c = self.constraint_reward(self.spec, pred, self._objects).float()
             self._warn_if_slow(time.perf_counter() - start, pred.shape[0])
@@ -222,30 +268,39 @@ class System3Mixin(Algorithm):
         self, buf: RolloutBuffer, idx: torch.Tensor, dist: Any = None
     ) -> tuple[torch.Tensor, dict[str, float]]:
         cfg = self.cfg
-        raw, norm, enc, real_next = (x[idx] for x in self._flat)
-        # beta * L_model: one-step MSE of the forward model on the real next states
-        model_loss = self.model.loss(raw, norm, enc, real_next)
+        raw, norm, enc, target, weight = (x[idx] for x in self._flat)
+        # beta * L_model: one-step MSE of the forward model on the real next states (standardised deltas),
+        # over the valid transitions only (an autoreset step's "next state" is the reset observation)
+        model_loss = self.model.loss_on_target(norm, enc, target, weight)
         # lambda * L_constraint: the expected r_c of the policy's action under the (frozen) model
-        frozen = {k: v.detach() for k, v in self.model.named_parameters()}
         if dist is None:
             dist = self.ac.dist(norm)
         if isinstance(self.action_space, gym.spaces.Discrete):
             n = int(self.action_space.n)
             all_a = torch.eye(n).repeat(idx.numel(), 1)  # (B * n, n) one-hot, action-major per state
             with torch.no_grad():
-                pred = functional_call(
-                    self.model, frozen, (raw.repeat_interleave(n, 0), norm.repeat_interleave(n, 0), all_a)
-                )
+                pred = self.model.frozen(raw.repeat_interleave(n, 0), norm.repeat_interleave(n, 0), all_a)
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx, n)).float()
             c_term = -(dist.probs * r_c.reshape(-1, n)).sum(-1).mean()  # type: ignore[attr-defined]
-        elif self.shaping.differentiable:
+        elif isinstance(self.shaping, MarginShaping):  # differentiable: the reparameterised path
             a = dist.rsample()
-            pred = functional_call(self.model, frozen, (raw, norm, a))
-            c_term = -self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float().mean()
+            dtype = self.spec.dtype
+            with torch.no_grad():  # where the prediction satisfies the spec, r_c = 1 and has no gradient
+                pred = self.model.frozen(raw, norm, a).to(dtype)
+                rho = self.spec.margin(_batch_rows(self._layout_batch, idx, pred))
+            sub = torch.nonzero(rho <= 0).flatten()  # <=: clamp(max=0) passes its gradient at 0
+            r_c = torch.ones(idx.numel())
+            if sub.numel():  # so the graph (and the backward) covers only the violating predictions
+                pred = self.model.frozen(raw[sub], norm[sub], a[sub]).to(dtype)
+                part = self.shaping.of_margin(
+                    self.spec.margin(_batch_rows(self._layout_batch, idx[sub], pred))
+                )
+                r_c = r_c.index_put((sub,), part.float())
+            c_term = -r_c.mean()
         else:
             a = dist.sample()
             with torch.no_grad():
-                pred = functional_call(self.model, frozen, (raw, norm, a))
+                pred = self.model.frozen(raw, norm, a)
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float()
             c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
         loss = cfg.constraint_weight * c_term + cfg.model_beta * model_loss

@@ -158,3 +158,55 @@ def test_forward_model_standardises_the_deltas() -> None:
     flat = ForwardModel(2, gym.spaces.Discrete(2), (4,))
     flat.update_stats(torch.tensor([[0.5, 1.0], [0.5, 2.0]]))
     assert float(flat.delta_std[0]) == pytest.approx(1e-6) and float(flat.delta_mean[0]) == 0.5
+
+
+def test_frozen_model_matches_forward_and_keeps_its_weights_out_of_the_graph() -> None:
+    import gymnasium as gym
+
+    from s3formal.rl.system3 import ForwardModel
+
+    torch.manual_seed(0)
+    model = ForwardModel(3, gym.spaces.Box(-1, 1, (2,)), (8, 8))
+    model.update_stats(torch.randn(50, 3) * 0.1)
+    raw, norm = torch.randn(5, 3), torch.randn(5, 3)
+    a = (torch.rand(5, 2) * 3 - 1.5).requires_grad_()  # partly outside the box: clipped as in forward
+    assert torch.equal(model.frozen(raw, norm, a), model(raw, norm, a))
+    model.frozen(raw, norm, a).sum().backward()
+    assert a.grad is not None and all(p.grad is None for p in model.parameters())
+
+
+def test_constraint_term_on_violating_rows_only_is_exact(tmp_path: Path, pendulum_spec: str) -> None:
+    """Box actions, margin shaping: the term builds its graph only for the predictions that violate the spec
+    (r_c = 1 elsewhere, without gradient); its value and gradients equal those of the whole batch."""
+    import gymnasium as gym
+
+    from s3formal.rl.config import TrainConfig, resolve
+    from s3formal.rl.nets import encode_actions
+    from s3formal.rl.train import build_algorithm
+
+    env = gym.make("Pendulum-v1")
+    cfg = resolve(TrainConfig(env_id="Pendulum-v1", spec=pendulum_spec, method="system3", out=str(tmp_path)))
+    algo = build_algorithm(
+        cfg, env.observation_space, env.action_space, CompiledSpec(load_spec(pendulum_spec))
+    )
+    torch.manual_seed(0)
+    raw = torch.randn(64, 3)
+    raw[:, 0] = torch.linspace(-1, 1, 64)  # cos(theta): half the states violate c >= 0
+    acts = torch.randn(64, 1)
+    target = algo.model.target(raw, raw + 0.01)
+    algo._flat = (raw, raw, encode_actions(env.action_space, acts), target, torch.ones(64))
+    algo._objects = {}
+    idx = torch.arange(64)
+    params = list(algo.ac.parameters())
+    torch.manual_seed(1)
+    loss, _ = algo.extra_loss(None, idx)  # type: ignore[arg-type]
+    got = torch.autograd.grad(loss, params, allow_unused=True)
+    torch.manual_seed(1)
+    a = algo.ac.dist(raw).rsample()
+    whole = -algo.shaping(algo.spec, algo.model.frozen(raw, raw, a), {}).float().mean()
+    ref = cfg.constraint_weight * whole + cfg.model_beta * algo.model.loss(raw, raw, acts, raw + 0.01)
+    want = torch.autograd.grad(ref, params, allow_unused=True)
+    assert torch.allclose(loss, ref, atol=1e-7)
+    for g, w in zip(got, want, strict=True):
+        assert (g is None and w is None) or torch.allclose(g, w, atol=1e-7)
+    assert any(g is not None and float(g.abs().sum()) > 0 for g in got)
