@@ -97,7 +97,7 @@ def _take(objects: Mapping[str, Any], idx: torch.Tensor) -> dict[str, Any]:
 
 class ModelLookahead:
     """Acceptable = positive spec margin on every state of the learned model's ``horizon``-step prediction
-    with the candidate action held; score = the smallest of those margins."""
+    with the candidate action held; score = the mean violation ``mean_h min(rho_h, 0)`` over them."""
 
     name = "model"
 
@@ -119,15 +119,13 @@ class ModelLookahead:
         actions: torch.Tensor,
         layout: Mapping[str, Any],
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        objects = _take(stack_objects(self.spec, [layout]), env)
         states = []
         for h in range(self.horizon):  # s_{h+1} = f(s_h, a): the candidate held for the whole horizon
             raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
             states.append(raw)
-        m = len(states)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * M, D), one spec call over all of them
-        rep = {k: _take({k: v}, torch.arange(env.shape[0]).repeat(m))[k] for k, v in objects.items()}
-        margin = self.spec.margin(pred, rep).reshape(m, -1)  # (H, M)
+        objects = _take(stack_objects(self.spec, [layout]), env.repeat(self.horizon))  # each state's env
+        margin = self.spec.margin(pred, objects).reshape(self.horizon, -1)  # (H, M)
         # acceptable: safe on every predicted state; score (used when nothing is acceptable): the mean
         # violation over the horizon, so that leaving a hazard sooner, or entering it later, ranks higher
         return margin.min(0).values > 0, margin.clamp(max=0.0).mean(0)
