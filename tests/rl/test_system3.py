@@ -152,7 +152,7 @@ def test_forward_model_standardises_the_deltas() -> None:
     raw, act = torch.zeros(4, 3), torch.zeros(4, 1)
     out = model._standardised(raw, act).detach()
     real_next = raw + model.delta_mean + model.delta_std * out  # exactly what the net predicts
-    assert float(model.loss(raw, raw, act, real_next)) < 1e-10
+    assert float(model.loss(raw, raw, act, real_next).detach()) < 1e-10
     assert torch.allclose(model(raw, raw, act), real_next)
     # a constant dimension keeps a floor on its deviation (no division by zero)
     flat = ForwardModel(2, gym.spaces.Discrete(2), (4,))
