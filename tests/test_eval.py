@@ -145,3 +145,27 @@ def test_fused_mode_gives_the_same_margins(cs: CompiledSpec) -> None:
     # the same to rounding (inductor may fuse and reorder floating-point operations), and the same sign
     assert torch.allclose(a, b, rtol=1e-12, atol=1e-12)
     assert torch.equal(torch.sign(a), torch.sign(b))
+
+
+def test_spec_margin_applies_each_shared_nan_check_once_and_equals_the_min() -> None:
+    """Two constraints guard the same state under possibly empty quantifiers (one check for the spec's
+    margin); a NaN in either guarded state, with the sets empty, still makes the spec's margin -inf, and
+    the spec's margin equals the min of the constraints' margins and evaluate's margin on every row."""
+    cs = CompiledSpec(
+        parse_spec(
+            "state x = obs[0]\nstate y = obs[1]\nobjects H : real[*]\nobjects G : real[*]\n"
+            "constraint a : forall h in H: x <= h\nconstraint b : forall h in H: x + 1 >= h\n"
+            "constraint c : forall g in G: y <= g"
+        )
+    )
+    obs = torch.tensor(
+        [[math.nan, 0.0], [0.0, math.nan], [0.0, 0.0], [math.nan, math.nan]], dtype=torch.float64
+    )
+    for lay in ({"H": [], "G": []}, {"H": [0.5], "G": []}, {"H": [], "G": [2.0]}, {"H": [0.5], "G": [2.0]}):
+        m = cs.margin(obs, lay)
+        assert (
+            m.tolist()
+            == cs.constraint_margins(obs, lay).amin(-1).tolist()
+            == cs.evaluate(obs, lay).margin.tolist()
+        )
+        assert m[0] == -math.inf and m[1] == -math.inf and m[3] == -math.inf and m[2] > -math.inf

@@ -59,10 +59,14 @@ class CompiledSpec:
         self.spec = spec
         self.dtype = dtype
         comp = FormulaCompiler(dtype)
+        keys = [_nan_check_keys(spec, c) for c in spec.constraints]
+        check_fn = _check_fn_of(spec)
         self._constraints = tuple(
-            _Compiled(c.name, comp.margin(c.formula), comp.truth(c.formula), _nan_checks(spec, c))
-            for c in spec.constraints
+            _Compiled(c.name, comp.margin(c.formula), comp.truth(c.formula), tuple(map(check_fn, k)))
+            for c, k in zip(spec.constraints, keys, strict=True)
         )
+        # the spec's margin needs each distinct check once (constraints often read the same guarded input)
+        self._spec_checks = tuple(map(check_fn, dict.fromkeys(k for ks in keys for k in ks)))
         self._smooth: dict[float, tuple[Fn, ...]] = {}
         self._margins_fn: Callable[[Batch], torch.Tensor] = self._constraint_margins
         self._spec_fn: Callable[[Batch], torch.Tensor] = self._spec_margin
@@ -100,9 +104,11 @@ class CompiledSpec:
         for c in self._constraints[1:]:
             m = torch.minimum(m, c.margin(b))
         m = torch.nan_to_num(torch.broadcast_to(m, (n,)), nan=-math.inf, posinf=math.inf, neginf=-math.inf)
-        for c in self._constraints:
-            for check in c.checks:
-                m = torch.where(check(b), -math.inf, m)
+        if self._spec_checks:  # one where over the union of the checks: each one sets -inf
+            bad = self._spec_checks[0](b)
+            for check in self._spec_checks[1:]:
+                bad = bad | check(b)
+            m = torch.where(bad, -math.inf, m)
         return m
 
     def constraint_margins(self, obs: Any, objects: Mapping[str, Any] | None = None) -> torch.Tensor:
@@ -187,17 +193,28 @@ def _finish(
     return m
 
 
-def _nan_checks(spec: Spec, c: Any) -> tuple[Callable[[Batch], torch.Tensor], ...]:
+_CheckKey = tuple[str, str]
+
+
+def _nan_check_keys(spec: Spec, c: Any) -> tuple[_CheckKey, ...]:
+    """The explicit NaN checks of ``c``: ``(kind, name)`` of each read whose NaN may not reach its margin."""
     states, objects, sets = unpropagated_reads(c, spec)
-    checks: list[Callable[[Batch], torch.Tensor]] = []
-    for name in states:
-        s = spec.state(name)
-        checks.append(_state_check(s.start, s.end))
-    for name in objects:
-        checks.append(_object_check(name))
-    for name in sets:
-        checks.append(_set_check(name))
-    return tuple(checks)
+    return (
+        *(("state", n) for n in states),
+        *(("object", n) for n in objects),
+        *(("set", n) for n in sets),
+    )
+
+
+def _check_fn_of(spec: Spec) -> Callable[[_CheckKey], Callable[[Batch], torch.Tensor]]:
+    def build(key: _CheckKey) -> Callable[[Batch], torch.Tensor]:
+        kind, name = key
+        if kind == "state":
+            s = spec.state(name)
+            return _state_check(s.start, s.end)
+        return _object_check(name) if kind == "object" else _set_check(name)
+
+    return build
 
 
 def _state_check(lo: int, hi: int) -> Callable[[Batch], torch.Tensor]:

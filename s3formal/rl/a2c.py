@@ -41,7 +41,7 @@ class A2C(Algorithm):
         )
         self.optimizer.step()
         return {
-            **stats,
+            **{k: float(v) for k, v in stats.items()},
             "loss/policy": pg_loss.item(),
             "loss/value": v_loss.item(),
             "loss/entropy": entropy.item(),

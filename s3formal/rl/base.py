@@ -75,8 +75,9 @@ class Algorithm:
         if self.cost_critic is not None:
             params += list(self.cost_critic.parameters())
         assert self.cfg.lr is not None
-        # foreach: one fused update over all parameter tensors (faster on CPU for many small tensors)
-        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, foreach=True)
+        # fused: one kernel over every parameter tensor; on CPU "foreach" still dispatches about ten ops per
+        # tensor and step (290 us against 100 us per step for PPO + System III's 19 tensors here)
+        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, fused=True)
 
     # -- acting ---------------------------------------------------------------------------------------
     def act(
@@ -160,11 +161,18 @@ class Algorithm:
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
         raise NotImplementedError
 
+    def order_rows(self, perm: torch.Tensor) -> None:
+        """The update's next minibatches are consecutive slices of the flat transitions ``perm`` (an
+        epoch): :meth:`extra_loss` may gather its per-transition data in that order once (System III)."""
+
     def extra_loss(
-        self, buf: RolloutBuffer, idx: torch.Tensor, dist: Any = None
-    ) -> tuple[torch.Tensor, dict[str, float]]:
-        """A further loss term on the flat transitions ``idx``, added to the update's loss (System III);
-        ``dist`` is the policy's distribution on ``obs[idx]`` when the caller has it (else recomputed)."""
+        self, buf: RolloutBuffer, idx: torch.Tensor, dist: Any = None, rows: slice | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """A further loss term on the flat transitions ``idx`` (valid ones: the callers draw them from
+        ``buf.valid_indices()``), added to the update's loss (System III); ``dist`` is the policy's
+        distribution on ``obs[idx]`` when the caller has it (else recomputed); ``rows``, when given, says that
+        ``idx`` is ``perm[rows]`` of the last :meth:`order_rows`. The statistics are 0-d tensors; the caller
+        converts those of its last call (no sync per minibatch)."""
         return torch.zeros(()), {}
 
     def set_lr(self, lr: float) -> None:

@@ -48,11 +48,14 @@ def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
     vclip = cfg.clip_coef if cfg.clip_vloss else None
     params = [p for g in algo.optimizer.param_groups for p in g["params"]]
     stats: dict[str, float] = {}
+    extra_stats: dict[str, torch.Tensor] = {}
     clipfracs: list[float] = []
     for _epoch in range(cfg.update_epochs):
         perm = valid[torch.randperm(valid.numel())]
+        algo.order_rows(perm)
         for start in range(0, perm.numel(), mb_size):
-            mb = perm[start : start + mb_size]
+            rows = slice(start, start + mb_size)
+            mb = perm[rows]
             dist = algo.ac.dist(obs[mb])
             new_logp = dist.log_prob(actions[mb])
             logratio = new_logp - old_logp[mb]
@@ -72,15 +75,15 @@ def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
                 cv_loss = _value_loss(algo.cost_critic(obs[mb]), old_cv[mb], cret[mb], vclip)
                 loss = loss + cfg.vf_coef * cv_loss
                 stats["loss/cost_value"] = cv_loss.item()
-            extra, extra_stats = algo.extra_loss(buf, mb, dist)
+            extra, extra_stats = algo.extra_loss(buf, mb, dist, rows)
             loss = loss + extra
             algo.optimizer.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
             algo.optimizer.step()
-            stats.update(extra_stats)
         if cfg.target_kl is not None and approx_kl.item() > cfg.target_kl:
             break
+    stats.update({k: float(v) for k, v in extra_stats.items()})  # the last minibatch's
     stats.update(
         {
             "loss/policy": pg_loss.item(),

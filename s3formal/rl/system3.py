@@ -94,27 +94,41 @@ class ForwardModel(nn.Module):
             self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
             self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
 
-    def _standardised(self, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
+    def inputs(self, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
+        """The net's input ``[norm(s), enc(a)]``, ``Box`` actions clipped to the bounds (as the env does)."""
         if self.low is not None and self.high is not None:
             enc_actions = torch.maximum(torch.minimum(enc_actions, self.high), self.low)
-        return self.net(torch.cat([norm, enc_actions], dim=-1))
+        return torch.cat([norm, enc_actions], dim=-1)
+
+    def g(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """The standardised delta ``g(x)`` of the net's input ``x`` (:meth:`inputs`), layer by layer as
+        functions (no module-call overhead per layer); ``detach``: on detached weights, so gradients reach
+        ``x`` (the actions) but never the model's parameters."""
+        for layer in self.net:
+            if isinstance(layer, nn.Linear):
+                w, b = (layer.weight.detach(), layer.bias.detach()) if detach else (layer.weight, layer.bias)
+                x = nn.functional.linear(x, w, b)
+            elif isinstance(layer, nn.ReLU):
+                x = torch.relu(x)
+            else:
+                x = layer(x)
+        return x
+
+    def _standardised(self, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
+        return self.g(self.inputs(norm, enc_actions))
 
     def forward(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
-        return raw + self.delta_mean + self.delta_std * self._standardised(norm, enc_actions)
+        return self.predict(raw + self.delta_mean, self.inputs(norm, enc_actions))
 
     def frozen(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
         """``forward`` with the weights detached: gradients reach the inputs (the actions), never the
         model's parameters. The same function as ``forward``, layer by layer, without the cost of
         ``torch.func.functional_call``'s parameter swap (about a third of the constraint term's time)."""
-        if self.low is not None and self.high is not None:
-            enc_actions = torch.maximum(torch.minimum(enc_actions, self.high), self.low)
-        x = torch.cat([norm, enc_actions], dim=-1)
-        for layer in self.net:
-            if isinstance(layer, nn.Linear):
-                x = nn.functional.linear(x, layer.weight.detach(), layer.bias.detach())
-            else:
-                x = layer(x)
-        return raw + self.delta_mean + self.delta_std * x
+        return self.predict(raw + self.delta_mean, self.inputs(norm, enc_actions), detach=True)
+
+    def predict(self, base: torch.Tensor, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+        """``base + sigma_D * g(x)`` with ``base = s + mu_D`` (the prediction's part that needs no net)."""
+        return torch.addcmul(base, self.delta_std, self.g(x, detach))
 
     def loss(
         self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor, real_next: torch.Tensor
@@ -135,10 +149,15 @@ class ForwardModel(nn.Module):
     ) -> torch.Tensor:
         """The squared error of the standardised delta, averaged over the batch (weighted by ``weight``, a
         0/1 mask of the transitions to learn from, when given)."""
-        err = (self._standardised(norm, enc_actions) - target).square().sum(-1)
         if weight is None:
-            return err.mean()
+            return self.loss_on_inputs(self.inputs(norm, enc_actions), target)
+        err = (self._standardised(norm, enc_actions) - target).square().sum(-1)
         return (err * weight).sum() / weight.sum().clamp_min(1.0)
+
+    def loss_on_inputs(self, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """The batch mean of ``||g(x) - target||^2`` (the sum over the batch and the dimensions, over the
+        batch size: one fused op, as the minibatches of the constraint term need it)."""
+        return nn.functional.mse_loss(self.g(x), target, reduction="sum") / x.shape[0]
 
     @torch.no_grad()
     def update_stats(self, deltas: torch.Tensor) -> None:
@@ -171,8 +190,9 @@ def _index_objects(objects: dict[str, Any], idx: torch.Tensor, repeat: int = 1) 
     return out
 
 
-def _batch_rows(b: Batch, rows: torch.Tensor, obs: torch.Tensor) -> Batch:
-    """The already checked layouts of ``rows`` of ``b`` with the observations ``obs`` (no re-validation)."""
+def _batch_rows(b: Batch, rows: torch.Tensor | slice, obs: torch.Tensor) -> Batch:
+    """The already checked layouts of ``rows`` (indices, or a slice: views) of ``b`` with the observations
+    ``obs`` (no re-validation)."""
     objects = {k: v if v.shape[0] == 1 else v[rows] for k, v in b.objects.items()}
     sets = {
         k: v if v.values.shape[0] == 1 else SetValue(v.values[rows], v.mask[rows], v.full)
@@ -191,7 +211,8 @@ class System3Mixin(Algorithm):
         self.shaping = shaping_reward(self.constraint_reward)  # r_c inside L_constraint
         self._objects: dict[str, Any] = {}
         self._layout_batch = Batch(torch.zeros(0, 0), {}, {})
-        self._flat: tuple[torch.Tensor, ...] = ()
+        self._x = self._target = self._base = torch.zeros(0, 0)  # per rollout: see prepare
+        self._ordered: tuple[torch.Tensor, torch.Tensor, torch.Tensor, Batch] | None = None  # order_rows
         self._warned_slow = False
         super().__init__(cfg, obs_space, action_space, spec)
 
@@ -225,24 +246,19 @@ class System3Mixin(Algorithm):
 
     def process_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
         """``r = r_e + r_c(f(s, a))`` for the whole rollout in one batched spec evaluation."""
-        self._objects = buf.layouts if buf.layouts is not None else stack_objects(self.spec, buf.objects)
-        # the layouts checked once per rollout; every minibatch of the constraint term takes rows of them
-        self._layout_batch = self.spec.batch(buf.flat("raw_obs")[: buf.steps * buf.num_envs], self._objects)
+        objects = buf.layouts if buf.layouts is not None else stack_objects(self.spec, buf.objects)
         valid = buf.valid.reshape(-1)
-        real_next = buf.next_raw_obs.reshape(-1, buf.raw_obs.shape[-1])
-        # the flat rollout, once: every minibatch of extra_loss indexes these
         raw = buf.flat("raw_obs")[: buf.steps * buf.num_envs]
+        real_next = buf.next_raw_obs.reshape(-1, buf.raw_obs.shape[-1])
         with torch.no_grad():
             pred = self._predict(buf)
             self.model.update_stats((real_next - raw)[valid])  # then L_model's targets use the new stats
-            target = self.model.target(raw, real_next)
-            enc = encode_actions(self.action_space, buf.flat("actions"))
-            self._flat = (raw, buf.flat("obs"), enc, target, valid.float())
+            self.prepare(raw, buf.flat("obs"), buf.flat("actions"), real_next, objects)
             start = time.perf_counter()
-            r_c = self.constraint_reward(self.spec, pred, self._objects).float()
+            r_c = self.constraint_reward(self.spec, pred, objects).float()
             self._warn_if_slow(time.perf_counter() - start, pred.shape[0])
             mse = (pred - real_next).square().sum(-1)[valid].mean()
-            pred_holds = self.spec.evaluate(pred, self._objects).holds
+            pred_holds = self.spec.evaluate(pred, objects).holds
         r_c = r_c.reshape(buf.steps, buf.num_envs) * buf.valid
         shaped = (r_c - self.cfg.constraint_shift) * buf.valid
         buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped
@@ -252,6 +268,37 @@ class System3Mixin(Algorithm):
                 (pred_holds != buf.next_holds.reshape(-1))[valid].float().mean().item()
             )
         return stats
+
+    def prepare(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        real_next: torch.Tensor,
+        objects: dict[str, Any],
+    ) -> None:
+        """Keep what every minibatch of :meth:`extra_loss` takes rows of, computed once per rollout: the
+        model's inputs for the taken actions, ``L_model``'s targets, ``s + mu_D`` and the layouts (checked
+        once, with the flat transitions ``(T * N, D)``)."""
+        with torch.no_grad():
+            self._objects = objects
+            self._layout_batch = self.spec.batch(raw, objects)
+            self._x = self.model.inputs(norm, encode_actions(self.action_space, actions))
+            self._target = self.model.target(raw, real_next)
+            self._base = raw + self.model.delta_mean
+        self._ordered = None
+
+    def order_rows(self, perm: torch.Tensor) -> None:
+        """Gather the per-transition tensors and layouts of :meth:`prepare` in the epoch's order ``perm``
+        once, so that each minibatch (``rows``, a slice of that order) takes views of them instead of
+        indexing nine tensors (about a tenth of the term's time on PointGoal1)."""
+        empty = self._layout_batch.obs[:0]
+        self._ordered = (
+            self._x[perm],
+            self._target[perm],
+            self._base[perm],
+            _batch_rows(self._layout_batch, perm, empty),
+        )
 
     def _warn_if_slow(self, seconds: float, n: int) -> None:
         if seconds > SLOW_REWARD_S and not self._warned_slow:
@@ -265,46 +312,62 @@ class System3Mixin(Algorithm):
             )
 
     def extra_loss(
-        self, buf: RolloutBuffer, idx: torch.Tensor, dist: Any = None
-    ) -> tuple[torch.Tensor, dict[str, float]]:
+        self, buf: RolloutBuffer, idx: torch.Tensor, dist: Any = None, rows: slice | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``lambda * L_constraint + beta * L_model`` on the flat transitions ``idx``, which are valid ones
+        (PPO's and A2C's minibatches are drawn from ``buf.valid_indices()``: an autoreset step's "next
+        state" is the reset observation, which the model must not learn); ``rows``: ``idx`` is
+        ``perm[rows]`` of the last :meth:`order_rows`. The statistics are 0-d tensors (the caller converts
+        the last ones)."""
         cfg = self.cfg
-        raw, norm, enc, target, weight = (x[idx] for x in self._flat)
-        # beta * L_model: one-step MSE of the forward model on the real next states (standardised deltas),
-        # over the valid transitions only (an autoreset step's "next state" is the reset observation)
-        model_loss = self.model.loss_on_target(norm, enc, target, weight)
+        lrows: torch.Tensor | slice
+        if rows is not None and self._ordered is not None:
+            x, target, base = (t[rows] for t in self._ordered[:3])
+            layouts, lrows = self._ordered[3], rows
+        else:
+            x, target, base = self._x[idx], self._target[idx], self._base[idx]
+            layouts, lrows = self._layout_batch, idx
+        # beta * L_model: one-step MSE of the forward model on the real next states (standardised deltas)
+        model_loss = self.model.loss_on_inputs(x, target)
         # lambda * L_constraint: the expected r_c of the policy's action under the (frozen) model
         if dist is None:
-            dist = self.ac.dist(norm)
+            dist = self.ac.dist(x[:, : base.shape[1]])
+        norm = x[:, : base.shape[1]]
         if isinstance(self.action_space, gym.spaces.Discrete):
             n = int(self.action_space.n)
             all_a = torch.eye(n).repeat(idx.numel(), 1)  # (B * n, n) one-hot, action-major per state
             with torch.no_grad():
-                pred = self.model.frozen(raw.repeat_interleave(n, 0), norm.repeat_interleave(n, 0), all_a)
+                pred = self.model.predict(
+                    base.repeat_interleave(n, 0), self.model.inputs(norm.repeat_interleave(n, 0), all_a)
+                )
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx, n)).float()
             c_term = -(dist.probs * r_c.reshape(-1, n)).sum(-1).mean()  # type: ignore[attr-defined]
         elif isinstance(self.shaping, MarginShaping):  # differentiable: the reparameterised path
             a = dist.rsample()
             dtype = self.spec.dtype
             with torch.no_grad():  # where the prediction satisfies the spec, r_c = 1 and has no gradient
-                pred = self.model.frozen(raw, norm, a).to(dtype)
-                rho = self.spec.margin(_batch_rows(self._layout_batch, idx, pred))
-            sub = torch.nonzero(rho <= 0).flatten()  # <=: clamp(max=0) passes its gradient at 0
-            r_c = torch.ones(idx.numel())
-            if sub.numel():  # so the graph (and the backward) covers only the violating predictions
-                pred = self.model.frozen(raw[sub], norm[sub], a[sub]).to(dtype)
+                pred = self.model.predict(base, self.model.inputs(norm, a)).to(dtype)
+                mb = _batch_rows(layouts, lrows, pred)
+                violated = self.spec.margin(mb) <= 0
+            # <=: clamp(max=0) passes its gradient at 0; the graph (and the backward) covers only the
+            # violating predictions
+            if bool(violated.any()):
+                sub = torch.nonzero(violated).flatten()
+                pred = self.model.predict(base[sub], self.model.inputs(norm[sub], a[sub]), detach=True)
                 part = self.shaping.of_margin(
-                    self.spec.margin(_batch_rows(self._layout_batch, idx[sub], pred))
+                    self.spec.margin(_batch_rows(mb, sub, pred.to(dtype)))
                 )
-                r_c = r_c.index_put((sub,), part.float())
-            c_term = -r_c.mean()
+                c_term = -torch.ones(idx.numel()).index_put((sub,), part.float()).mean()
+            else:
+                c_term = torch.full((), -1.0)  # r_c = 1 on every row
         else:
             a = dist.sample()
             with torch.no_grad():
-                pred = self.model.frozen(raw, norm, a)
+                pred = self.model.predict(base, self.model.inputs(norm, a))
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float()
             c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
         loss = cfg.constraint_weight * c_term + cfg.model_beta * model_loss
-        return loss, {"loss/model": model_loss.item(), "loss/constraint": c_term.item()}
+        return loss, {"loss/model": model_loss.detach(), "loss/constraint": c_term.detach()}
 
 
 class System3PPO(System3Mixin, PPO):

@@ -138,7 +138,7 @@ class TRPO(Algorithm):
         if self.cost_critic is not None:
             params += list(self.cost_critic.parameters())
         assert self.cfg.lr is not None
-        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, foreach=True)
+        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, fused=True)
 
     def advantage(self, buf: RolloutBuffer) -> torch.Tensor:
         adv = buf.flat("advantages").clone()

@@ -181,7 +181,6 @@ def test_constraint_term_on_violating_rows_only_is_exact(tmp_path: Path, pendulu
     import gymnasium as gym
 
     from s3formal.rl.config import TrainConfig, resolve
-    from s3formal.rl.nets import encode_actions
     from s3formal.rl.train import build_algorithm
 
     env = gym.make("Pendulum-v1")
@@ -193,9 +192,7 @@ def test_constraint_term_on_violating_rows_only_is_exact(tmp_path: Path, pendulu
     raw = torch.randn(64, 3)
     raw[:, 0] = torch.linspace(-1, 1, 64)  # cos(theta): half the states violate c >= 0
     acts = torch.randn(64, 1)
-    target = algo.model.target(raw, raw + 0.01)
-    algo._flat = (raw, raw, encode_actions(env.action_space, acts), target, torch.ones(64))
-    algo._objects = {}
+    algo.prepare(raw, raw, acts, raw + 0.01, {})
     idx = torch.arange(64)
     params = list(algo.ac.parameters())
     torch.manual_seed(1)
@@ -210,3 +207,52 @@ def test_constraint_term_on_violating_rows_only_is_exact(tmp_path: Path, pendulu
     for g, w in zip(got, want, strict=True):
         assert (g is None and w is None) or torch.allclose(g, w, atol=1e-7)
     assert any(g is not None and float(g.abs().sum()) > 0 for g in got)
+
+
+def test_minibatches_of_an_ordered_epoch_equal_indexed_ones(tmp_path: Path) -> None:
+    """``order_rows(perm)`` then ``extra_loss(idx, rows=slice)`` (views of the epoch's gathered rows and
+    layouts) gives the same loss and gradients as indexing each minibatch, with per-row layouts (hazard
+    sets that differ per row and violate on some rows)."""
+    import gymnasium as gym
+
+    import s3formal.envs  # noqa: F401
+    from s3formal.rl.config import TrainConfig, resolve
+    from s3formal.rl.train import build_algorithm
+
+    spec_path = str(Path(__file__).resolve().parents[2] / "specs" / "point_goal.s3")
+    env = gym.make("s3formal/PointGoal1-v0")
+    cfg = resolve(
+        TrainConfig(env_id="s3formal/PointGoal1-v0", spec=spec_path, method="system3", out=str(tmp_path))
+    )
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, CompiledSpec(load_spec(spec_path)))
+    torch.manual_seed(0)
+    n, d = 64, env.observation_space.shape[0]
+    raw = torch.randn(n, d)
+    algo.model.update_stats(torch.randn(256, d) * 1e-3)  # predictions stay within ~1e-3 of raw
+    offsets = torch.where(torch.arange(n)[:, None] % 2 == 0, 0.05, 1.0) * torch.randn(n, 2).sign()
+    hazards = (raw[:, None, :2] + offsets[:, None, :]).repeat(1, 3, 1).double()  # even rows: inside a hazard
+    hazards[:, 1:] += torch.randn(n, 2, 2).double() * 3
+    objects = {
+        "hazards": SetValue(hazards, torch.ones(n, 3, dtype=torch.bool)),
+        "vases": SetValue(torch.zeros(n, 0, 2, dtype=torch.float64), torch.zeros(n, 0, dtype=torch.bool)),
+        "gremlins": SetValue(torch.zeros(n, 0, 2, dtype=torch.float64), torch.zeros(n, 0, dtype=torch.bool)),
+    }
+    algo.prepare(raw, raw, torch.randn(n, 2), raw + 0.01, objects)
+    perm = torch.randperm(n)
+    algo.order_rows(perm)
+    params = [*algo.ac.parameters(), *algo.model.parameters()]
+    violating = 0
+    for start in range(0, n, 16):
+        rows = slice(start, start + 16)
+        idx = perm[rows]
+        out = []
+        for r in (rows, None):
+            torch.manual_seed(start)
+            loss, stats = algo.extra_loss(None, idx, None, r)  # type: ignore[arg-type]
+            out.append((loss, torch.autograd.grad(loss, params, allow_unused=True), stats))
+        (l1, g1, s1), (l2, g2, s2) = out
+        assert torch.equal(l1, l2) and s1.keys() == s2.keys()
+        for a, b in zip(g1, g2, strict=True):
+            assert (a is None and b is None) or torch.equal(a, b)
+        violating += int(float(s1["loss/constraint"]) > -1.0)
+    assert violating == 4  # every minibatch has violating rows: the subset path was compared too
