@@ -38,6 +38,7 @@ def test_print_then_parse_is_identity(f: ir.Formula) -> None:
 def test_margin_sign_is_sound(f: ir.Formula, s: list[float], lay: dict[str, object]) -> None:
     ev = _compile(f).evaluate(torch.tensor([s], dtype=torch.float64), _objects(lay))
     rho, holds = float(ev.margin[0]), bool(ev.holds[0])
+    assert bool(_compile(f).holds(torch.tensor([s], dtype=torch.float64), _objects(lay))[0]) == holds
     if rho > 0:
         assert holds
     if rho < 0:

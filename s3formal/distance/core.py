@@ -194,15 +194,20 @@ class DistanceEvaluator:
         )
         self._whole = _Target(spec, whole, all_states, dtype, f"spec '{spec.name}'")
 
-    def distance(self, obs: Any, objects: Mapping[str, Any] | None = None) -> DistanceResult:
+    def distance(
+        self, obs: Any, objects: Mapping[str, Any] | None = None, per_constraint: bool = True
+    ) -> DistanceResult:
+        """The spec's distance for each state; with ``per_constraint`` also each constraint's (else
+        ``constraints`` is empty, and only the conjunction is solved: a reward needs no more)."""
         self._warnings = []
         b = self.compiled.batch(obs, objects)
         verdicts = self.compiled.verdicts(b)
         per: dict[str, Distances] = {}
-        for c in self.spec.constraints:
+        single = len(self.spec.constraints) == 1
+        for c in self.spec.constraints if per_constraint or single else ():
             holds, bad = verdicts[c.name]
             per[c.name] = self._distance(self._targets[c.name], b, holds, bad)
-        if len(per) == 1:  # the spec is its one constraint (over the same states)
+        if single:  # the spec is its one constraint (over the same states)
             whole = next(iter(per.values()))
         else:
             holds = (

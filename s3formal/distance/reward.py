@@ -65,10 +65,14 @@ class ConstraintReward:
 
             self._distance = DistanceEvaluator(spec, dtype)
 
-    def __call__(self, obs: Any, objects: Mapping[str, Any] | None = None) -> RewardResult:
+    def __call__(
+        self, obs: Any, objects: Mapping[str, Any] | None = None, per_constraint: bool = True
+    ) -> RewardResult:
+        """``r_c`` of each state; with ``per_constraint`` also each constraint's (``constraints``; else
+        empty for the ``graded`` mode, whose per-constraint distances cost a solve each)."""
         scale = self.config.scale
         if self._distance is not None:
-            d = self._distance.distance(obs, objects)
+            d = self._distance.distance(obs, objects, per_constraint)
             holds = d.distance == 0
             per = {k: torch.exp(-v.distance / scale) for k, v in d.constraints.items()}
             return RewardResult(torch.exp(-d.distance / scale), holds, per)

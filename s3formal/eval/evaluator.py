@@ -145,8 +145,13 @@ class CompiledSpec:
 
     # -- truth and the full report --------------------------------------------------------------------
     def holds(self, obs: Any, objects: Mapping[str, Any] | None = None) -> torch.Tensor:
-        """(B,) bool: whether each state satisfies the spec (exact comparisons; NaN reads violate)."""
-        return self.evaluate(obs, objects).holds
+        """(B,) bool: whether each state satisfies the spec (exact comparisons; NaN reads violate): the
+        ``holds`` of :meth:`evaluate`, without its margins, domain and NaN reports."""
+        b = self.batch(obs, objects)
+        verdicts = self.verdicts(b)
+        if not verdicts:
+            return torch.ones(b.size, dtype=torch.bool)
+        return torch.stack([h for h, _ in verdicts.values()]).all(dim=0)
 
     def verdicts(self, b: Batch) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """Per constraint: (holds, bad) for a prepared batch, without the rest of :meth:`evaluate`."""

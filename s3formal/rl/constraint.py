@@ -81,8 +81,8 @@ class SpecReward:
     def __call__(self, spec: CompiledSpec, obs: torch.Tensor, objects: Mapping[str, Any]) -> torch.Tensor:
         if not self.differentiable:
             with torch.no_grad():
-                return self._reward(spec)(obs.detach(), objects).reward.to(obs.dtype)
-        return self._reward(spec)(obs, objects).reward.to(obs.dtype)
+                return self._reward(spec)(obs.detach(), objects, per_constraint=False).reward.to(obs.dtype)
+        return self._reward(spec)(obs, objects, per_constraint=False).reward.to(obs.dtype)
 
 
 def make_constraint_reward(name: str = "graded", scale: float = 1.0) -> SpecReward:

@@ -258,7 +258,7 @@ class System3Mixin(Algorithm):
             r_c = self.constraint_reward(self.spec, pred, objects).float()
             self._warn_if_slow(time.perf_counter() - start, pred.shape[0])
             mse = (pred - real_next).square().sum(-1)[valid].mean()
-            pred_holds = self.spec.evaluate(pred, objects).holds
+            pred_holds = self.spec.holds(pred, objects)
         r_c = r_c.reshape(buf.steps, buf.num_envs) * buf.valid
         shaped = (r_c - self.cfg.constraint_shift) * buf.valid
         buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped

@@ -285,7 +285,7 @@ def train(
             buf = collector.collect(algo.act, algo.to_env, cfg.num_steps)
             buf.layouts = stack_objects(spec, buf.objects)
             next_obs = buf.next_raw_obs.reshape(-1, obs_dim)
-            buf.next_holds = spec.evaluate(next_obs, buf.layouts).holds.reshape(cfg.num_steps, cfg.num_envs)
+            buf.next_holds = spec.holds(next_obs, buf.layouts).reshape(cfg.num_steps, cfg.num_envs)
             stats = algo.process_rollout(buf)
             algo.compute_advantages(buf)
             rows = tracker.update(buf, global_step)

@@ -195,6 +195,27 @@ def test_graded_reward_is_in_0_1_and_1_exactly_when_satisfied() -> None:
     assert m.reward.tolist() == pytest.approx([math.exp(-1.0), math.exp(-0.5), 1.0, 1.0])
 
 
+def test_spec_distance_alone_equals_the_full_report() -> None:
+    """``per_constraint=False`` solves only the conjunction: the same spec distance (and graded reward) as
+    the full report, with no per-constraint entries; a one-constraint spec keeps its one entry."""
+    text = (
+        "state p = obs[0:2] in [-3, 3]\nobjects H : vec2[*]\nobjects G : vec2[*]\n"
+        "constraint h : forall x in H: norm(p - x) >= 0.5\nconstraint g : forall x in G: norm(p - x) >= 0.3"
+    )
+    obs = torch.tensor([[0.0, 0.0], [0.2, 0.1], [2.0, 2.0], [1.1, 1.0], [math.nan, 0.0]], dtype=F64)
+    lay = {"H": [[0.0, 0.0], [0.3, 0.0]], "G": [[1.0, 1.0]]}
+    de = DistanceEvaluator(parse_spec(text))
+    full, alone = de.distance(obs, lay), de.distance(obs, lay, per_constraint=False)
+    assert set(full.constraints) == {"h", "g"} and not alone.constraints
+    assert torch.equal(full.distance, alone.distance) and torch.equal(full.exact, alone.exact)
+    assert float(full.distance[2]) == 0.0 and float(full.distance[4]) == math.inf
+    assert float(full.distance[0]) > 0 and float(full.distance[3]) > 0
+    r = ConstraintReward(parse_spec(text))
+    assert torch.equal(r(obs, lay).reward, r(obs, lay, per_constraint=False).reward)
+    one = DistanceEvaluator(parse_spec(text.rsplit("\n", 1)[0]))
+    assert set(one.distance(obs, lay, per_constraint=False).constraints) == {"h"}
+
+
 def test_reward_config_errors_name_the_field() -> None:
     with pytest.raises(ConfigError, match="reward.mode"):
         RewardConfig("fancy")
