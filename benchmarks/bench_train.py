@@ -11,7 +11,7 @@ with its ratio against a baseline measured in the same run (the machine is noisy
 * System III steps/s on PointGoal1 (from the first measurement), and with the look-ahead filter of the
   experiments (``lookahead = "model"``, 8 sampled actions, 10 predicted steps) for its cost.
 
-Torch runs on one thread (as training does by default). Each pair is measured interleaved (PointGoal1 three
+Torch runs on one thread (as training does by default). Each pair is measured interleaved (PointGoal1 five
 times, CartPole twice; once with ``--quick``) and the best time of each side is reported. Times include
 collection, logging and one checkpoint at the end: the wall time of ``s3formal train``'s loop, after a one-
 update warm-up of each method (which pays the one-time imports of torch._dynamo and cvxpy and builds the
@@ -105,7 +105,7 @@ def main() -> None:
         print("System III vs PPO on PointGoal1-v0, default settings (4 envs x 128 steps, 10 x 4 minibatches)")
         for method in ("ppo", "system3"):  # one-time costs (imports of torch._dynamo and cvxpy, cvxpy's
             ours(POINT, method, 512, tmp)  # problem construction) are paid here, outside the timings
-        reps = 1 if args.quick else 3  # interleaved, best of each: both see the same machine state
+        reps = 1 if args.quick else 5  # interleaved, best of each: both see the same machine state
         pairs = [(ours(POINT, "ppo", steps, tmp), ours(POINT, "system3", steps, tmp)) for _ in range(reps)]
         ppo_t, s3_t = min(p for p, _ in pairs), min(s for _, s in pairs)
         print(f"  PPO          {ppo_t * 1e3:8.3f} ms/step  {1 / ppo_t:8.0f} steps/s  (baseline)")

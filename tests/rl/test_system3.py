@@ -256,3 +256,50 @@ def test_minibatches_of_an_ordered_epoch_equal_indexed_ones(tmp_path: Path) -> N
             assert (a is None and b is None) or torch.equal(a, b)
         violating += int(float(s1["loss/constraint"]) > -1.0)
     assert violating == 4  # every minibatch has violating rows: the subset path was compared too
+
+
+def test_discrete_constraint_term_is_the_expectation_over_all_actions(tmp_path: Path) -> None:
+    """Discrete actions: ``L_constraint = -E_s[sum_a pi(a|s) r_c(f(s, a))]`` exactly, with ``r_c`` the
+    shaping of the frozen model's prediction for each action (scored with each row's own layout), and its
+    gradient reaches the policy only (the model's parameters get only ``beta * L_model``'s)."""
+    import gymnasium as gym
+
+    from s3formal.rl.config import TrainConfig, resolve
+    import s3formal.envs  # noqa: F401
+    from s3formal.rl.train import build_algorithm
+
+    env = gym.make(GRID[0])
+    cfg = resolve(TrainConfig(env_id=GRID[0], spec=GRID[1], method="system3", out=str(tmp_path)))
+    spec = CompiledSpec(load_spec(GRID[1]))
+    torch.manual_seed(0)
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, spec)
+    _, info = env.reset(seed=0)
+    unsafe = torch.as_tensor(np.asarray(info["objects"]["unsafe"]), dtype=torch.float32)
+    n = 12
+    raw = torch.cat([unsafe[:6], torch.randint(0, 20, (6, 2)).float()])  # half of them on unsafe cells
+    acts = torch.randint(0, env.action_space.n, (n,))
+    objects = stack_objects(spec, [{k: np.asarray(v)[None] for k, v in info["objects"].items()}] * n)
+    algo.model.update_stats(torch.randn(64, 2) * 1e-3)  # predictions within ~1e-3 of the state
+    algo.prepare(raw, raw / 20, acts, raw + 1, objects)
+    idx = torch.arange(n).flip(0)
+    loss, stats = algo.extra_loss(None, idx)  # type: ignore[arg-type]
+    k = int(env.action_space.n)
+    onehot = torch.eye(k)
+    r = torch.stack(
+        [
+            algo.shaping(spec, algo.model(raw[idx], raw[idx] / 20, onehot[a].expand(n, k)), objects)
+            for a in range(k)
+        ],
+        dim=-1,
+    ).float()
+    probs = algo.ac.dist(raw[idx] / 20).probs
+    want_c = -(probs * r).sum(-1).mean()
+    want_m = algo.model.loss(raw[idx], raw[idx] / 20, onehot[acts[idx]], raw[idx] + 1)
+    assert torch.allclose(stats["loss/constraint"], want_c, atol=1e-6)
+    assert torch.allclose(stats["loss/model"], want_m, atol=1e-5)
+    assert torch.allclose(loss, cfg.constraint_weight * want_c + cfg.model_beta * want_m, atol=1e-5)
+    model_params = list(algo.model.parameters())
+    got = torch.autograd.grad(loss, model_params)
+    ref = torch.autograd.grad(cfg.model_beta * want_m, model_params)
+    assert all(torch.allclose(g, w, atol=1e-6) for g, w in zip(got, ref, strict=True))
+    assert 0 < float(-want_c.detach()) < 1  # some predictions violate: the term is not trivially constant
