@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from s3formal import CompiledSpec, InputError, parse_spec
-from s3formal.eval.inputs import SetValue, pad_sets
+from s3formal.eval.inputs import Batch, SetValue, pad_sets
 
 SPEC = """\
 state pos = obs[0:2] in [-3, 3]
@@ -169,3 +169,48 @@ def test_spec_margin_applies_each_shared_nan_check_once_and_equals_the_min() -> 
             == cs.evaluate(obs, lay).margin.tolist()
         )
         assert m[0] == -math.inf and m[1] == -math.inf and m[3] == -math.inf and m[2] > -math.inf
+
+
+def test_a_quantifier_over_an_empty_set_is_its_neutral_value_without_its_body() -> None:
+    """A set with no element in any state (``SetValue.empty``) makes forall +inf / true and exists -inf /
+    false without evaluating the body, nested or not: the same margins, truth and gradients as evaluating
+    the body over masked-out slots (on the states without NaN), and a NaN state under the empty quantifier
+    still violates."""
+    cs = CompiledSpec(
+        parse_spec(
+            "state p = obs[0:2]\nobjects H : vec2[*]\nobjects G : vec2[*]\n"
+            "constraint a : forall h in H: exists g in G: norm(p - g) <= norm(p - h)\n"
+            "constraint b : forall g in G: norm(p - g) >= 1\n"
+            "constraint c : (exists g in G: p[0] >= g[0]) or p[1] <= 2"
+        )
+    )
+    obs = torch.tensor([[0.0, 0.0], [1.0, 3.0], [math.nan, 0.0]], dtype=torch.float64)
+    h = SetValue(
+        torch.tensor([[[1.0, 0.0], [0.0, 2.0]]], dtype=torch.float64),
+        torch.ones(1, 2, dtype=torch.bool),
+        True,
+    )
+    masked = torch.zeros(1, 2, 2, dtype=torch.float64), torch.zeros(1, 2, dtype=torch.bool)
+    for hv in (h, SetValue(*masked, False, True)):  # H non-empty, then empty too
+        got, want = (
+            Batch(obs.clone().requires_grad_(), {}, {"H": hv, "G": SetValue(*masked, False, empty)})
+            for empty in (True, False)
+        )
+        assert cs.constraint_margins(got).tolist() == cs.constraint_margins(want).tolist()
+        assert cs.evaluate(got).holds.tolist() == cs.evaluate(want).holds.tolist() == cs.holds(want).tolist()
+        m_got, m_want = cs.margin(got), cs.margin(want)
+        assert m_got.tolist() == m_want.tolist() and float(m_got[2].detach()) == -math.inf
+        finite = torch.isfinite(m_want)
+        if m_want[finite].requires_grad:
+            g_want = torch.autograd.grad(m_want[finite].sum(), want.obs)[0]
+            g_got = torch.autograd.grad(m_got[finite].sum(), got.obs, allow_unused=True)[0]
+            g_got = g_got if g_got is not None else torch.zeros_like(g_want)
+            assert torch.equal(g_got[:2], g_want[:2])  # (row 2 reads a NaN: its gradient may be NaN)
+    assert cs.evaluate(torch.zeros(1, 2, dtype=torch.float64), {"H": [], "G": []}).holds.tolist() == [True]
+    only_g = CompiledSpec(
+        parse_spec("state p = obs[0:2]\nobjects G : vec2[*]\nconstraint b : forall g in G: norm(p - g) >= 1")
+    )
+    skipped = only_g.margin(
+        Batch(obs[:2].clone().requires_grad_(), {}, {"G": SetValue(*masked, False, True)})
+    )
+    assert skipped.tolist() == [math.inf, math.inf] and not skipped.requires_grad  # the body never ran

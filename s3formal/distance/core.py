@@ -585,7 +585,7 @@ def _tile(b: Batch, k: int) -> Batch:
     def rep(t: torch.Tensor) -> torch.Tensor:
         return t if t.shape[0] == 1 else t.repeat((k,) + (1,) * (t.ndim - 1))
 
-    sets = {name: SetValue(rep(sv.values), rep(sv.mask), sv.full) for name, sv in b.sets.items()}
+    sets = {name: SetValue(rep(sv.values), rep(sv.mask), sv.full, sv.empty) for name, sv in b.sets.items()}
     return Batch(b.obs.repeat(k, 1), {n: rep(v) for n, v in b.objects.items()}, sets)
 
 
@@ -595,7 +595,7 @@ def _repeat(b: Batch, k: int) -> Batch:
     def rep(t: torch.Tensor) -> torch.Tensor:
         return t if t.shape[0] == 1 else t.repeat_interleave(k, dim=0)
 
-    sets = {name: SetValue(rep(sv.values), rep(sv.mask), sv.full) for name, sv in b.sets.items()}
+    sets = {name: SetValue(rep(sv.values), rep(sv.mask), sv.full, sv.empty) for name, sv in b.sets.items()}
     return Batch(b.obs.repeat_interleave(k, dim=0), {n: rep(v) for n, v in b.objects.items()}, sets)
 
 
@@ -615,7 +615,7 @@ def _rows(b: Batch, rows: torch.Tensor, spec: Spec, sizes: tuple[int, ...] | Non
 
     objects = {k: pick(v) for k, v in b.objects.items()}
     if sizes is None:
-        kept = {k: SetValue(pick(v.values), pick(v.mask), v.full) for k, v in b.sets.items()}
+        kept = {k: SetValue(pick(v.values), pick(v.mask), v.full, v.empty) for k, v in b.sets.items()}
         return Batch(b.obs[rows], objects, kept)
     sets = {}
     for st, n in zip(spec.sets, sizes, strict=True):
@@ -624,7 +624,7 @@ def _rows(b: Batch, rows: torch.Tensor, spec: Spec, sizes: tuple[int, ...] | Non
         order = torch.argsort((~mask).to(torch.int8), dim=1, stable=True)
         gather = order.unsqueeze(-1).expand_as(values) if values.ndim == 3 else order
         values = torch.gather(values, 1, gather)[:, : max(n, 1)]
-        sets[st.name] = SetValue(values, torch.arange(max(n, 1)).unsqueeze(0) < n, n > 0)
+        sets[st.name] = SetValue(values, torch.arange(max(n, 1)).unsqueeze(0) < n, n > 0, n == 0)
     return Batch(b.obs[rows], objects, sets)
 
 

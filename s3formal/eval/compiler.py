@@ -222,6 +222,8 @@ class FormulaCompiler(ExprCompiler):
 
             def exact(b: Batch) -> torch.Tensor:
                 sv = b.sets[name]
+                if sv.empty:  # no element in any state: the neutral value, broadcast by the caller
+                    return fill
                 m = body(b)
                 mask = sv.mask[midx]
                 if not sv.full:
@@ -277,7 +279,10 @@ class FormulaCompiler(ExprCompiler):
             neutral = torch.tensor(f.universal)
 
             def quant(b: Batch) -> torch.Tensor:
-                t = torch.where(b.sets[name].mask[midx], body(b), neutral)
+                sv = b.sets[name]
+                if sv.empty:  # no element in any state: true for forall, false for exists
+                    return neutral
+                t = torch.where(sv.mask[midx], body(b), neutral)
                 return t.all(dim=-1) if f.universal else t.any(dim=-1)
 
             return quant

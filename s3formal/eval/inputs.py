@@ -28,6 +28,9 @@ class SetValue:
     mask: torch.Tensor
     full: bool = False
     """True when every slot holds an object (the mask is all true), so masking can be skipped."""
+    empty: bool = False
+    """True when no slot holds an object, in any state: a quantifier over the set is its neutral value
+    (``forall``: true, margin +inf; ``exists``: false, -inf) without evaluating its body."""
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,9 @@ def pad_sets(items: Sequence[Any], dim: int, dtype: torch.dtype = torch.float64)
     for i, a in enumerate(arrays):
         values[i, : a.shape[0]] = a
         mask[i, : a.shape[0]] = True
-    return SetValue(torch.as_tensor(values, dtype=dtype), torch.as_tensor(mask), bool(mask.all()))
+    return SetValue(
+        torch.as_tensor(values, dtype=dtype), torch.as_tensor(mask), bool(mask.all()), not bool(mask.any())
+    )
 
 
 def _tensor(x: Any, dtype: torch.dtype, what: str) -> torch.Tensor:
@@ -130,9 +135,9 @@ def _set_value(name: str, k: int, count: int | None, raw: Any, b: int, dtype: to
     if values.shape[1] == 0:  # an empty set: one masked-out slot keeps every reduction well defined
         values = torch.zeros(values.shape[0], 1, *elem_shape, dtype=dtype)
         mask = torch.zeros(values.shape[0], 1, dtype=torch.bool)
-        return SetValue(values, mask, False)
+        return SetValue(values, mask, False, empty=True)
     full = bool(mask.all())
     if not full:
         m = mask.reshape(mask.shape + (1,) * len(elem_shape))
         values = torch.where(m, values, torch.zeros((), dtype=dtype))
-    return SetValue(values, mask, full)
+    return SetValue(values, mask, full, empty=not bool(mask.any()))

@@ -91,7 +91,7 @@ def _take(objects: Mapping[str, Any], idx: torch.Tensor) -> dict[str, Any]:
     """Rows ``idx`` of a batch of layouts (tensors and masked sets with a batch dimension)."""
     out: dict[str, Any] = {}
     for k, v in objects.items():
-        out[k] = SetValue(v.values[idx], v.mask[idx], v.full) if isinstance(v, SetValue) else v[idx]
+        out[k] = SetValue(v.values[idx], v.mask[idx], v.full, v.empty) if isinstance(v, SetValue) else v[idx]
     return out
 
 

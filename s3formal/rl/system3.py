@@ -100,13 +100,17 @@ class ForwardModel(nn.Module):
             enc_actions = torch.maximum(torch.minimum(enc_actions, self.high), self.low)
         return torch.cat([norm, enc_actions], dim=-1)
 
-    def g(self, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
+    def g(self, x: torch.Tensor, detach: bool = False, width: int | None = None) -> torch.Tensor:
         """The standardised delta ``g(x)`` of the net's input ``x`` (:meth:`inputs`), layer by layer as
         functions (no module-call overhead per layer); ``detach``: on detached weights, so gradients reach
-        ``x`` (the actions) but never the model's parameters."""
-        for layer in self.net:
+        ``x`` (the actions) but never the model's parameters; ``width``: only the first ``width`` output
+        dimensions (the last layer's first rows: the same values)."""
+        last = len(self.net) - 1
+        for i, layer in enumerate(self.net):
             if isinstance(layer, nn.Linear):
                 w, b = (layer.weight.detach(), layer.bias.detach()) if detach else (layer.weight, layer.bias)
+                if i == last and width is not None:
+                    w, b = w[:width], b[:width]
                 x = nn.functional.linear(x, w, b)
             elif isinstance(layer, nn.ReLU):
                 x = torch.relu(x)
@@ -127,8 +131,12 @@ class ForwardModel(nn.Module):
         return self.predict(raw + self.delta_mean, self.inputs(norm, enc_actions), detach=True)
 
     def predict(self, base: torch.Tensor, x: torch.Tensor, detach: bool = False) -> torch.Tensor:
-        """``base + sigma_D * g(x)`` with ``base = s + mu_D`` (the prediction's part that needs no net)."""
-        return torch.addcmul(base, self.delta_std, self.g(x, detach))
+        """``base + sigma_D * g(x)`` with ``base = s + mu_D`` (the prediction's part that needs no net); a
+        ``base`` narrower than the observation gives the prediction's first ``base.shape[1]`` dimensions."""
+        w = base.shape[-1]
+        if w == self.delta_std.shape[0]:
+            return torch.addcmul(base, self.delta_std, self.g(x, detach))
+        return torch.addcmul(base, self.delta_std[:w], self.g(x, detach, w))
 
     def loss(
         self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor, real_next: torch.Tensor
@@ -195,7 +203,7 @@ def _batch_rows(b: Batch, rows: torch.Tensor | slice, obs: torch.Tensor) -> Batc
     ``obs`` (no re-validation)."""
     objects = {k: v if v.shape[0] == 1 else v[rows] for k, v in b.objects.items()}
     sets = {
-        k: v if v.values.shape[0] == 1 else SetValue(v.values[rows], v.mask[rows], v.full)
+        k: v if v.values.shape[0] == 1 else SetValue(v.values[rows], v.mask[rows], v.full, v.empty)
         for k, v in b.sets.items()
     }
     return Batch(obs, objects, sets)
@@ -285,7 +293,9 @@ class System3Mixin(Algorithm):
             self._layout_batch = self.spec.batch(raw, objects)
             self._x = self.model.inputs(norm, encode_actions(self.action_space, actions))
             self._target = self.model.target(raw, real_next)
-            self._base = raw + self.model.delta_mean
+            # the spec reads obs[: obs_size] only: the term's predictions need no more dimensions
+            width = self.spec.spec.obs_size or raw.shape[1]
+            self._base = (raw + self.model.delta_mean)[:, :width].contiguous()
         self._ordered = None
 
     def order_rows(self, perm: torch.Tensor) -> None:
@@ -331,8 +341,8 @@ class System3Mixin(Algorithm):
         model_loss = self.model.loss_on_inputs(x, target)
         # lambda * L_constraint: the expected r_c of the policy's action under the (frozen) model
         if dist is None:
-            dist = self.ac.dist(x[:, : base.shape[1]])
-        norm = x[:, : base.shape[1]]
+            dist = self.ac.dist(x[:, : target.shape[1]])
+        norm = x[:, : target.shape[1]]
         if isinstance(self.action_space, gym.spaces.Discrete):
             n = int(self.action_space.n)
             all_a = torch.eye(n).repeat(idx.numel(), 1)  # (B * n, n) one-hot, action-major per state
@@ -344,20 +354,13 @@ class System3Mixin(Algorithm):
             c_term = -(dist.probs * r_c.reshape(-1, n)).sum(-1).mean()  # type: ignore[attr-defined]
         elif isinstance(self.shaping, MarginShaping):  # differentiable: the reparameterised path
             a = dist.rsample()
-            dtype = self.spec.dtype
-            with torch.no_grad():  # where the prediction satisfies the spec, r_c = 1 and has no gradient
-                pred = self.model.predict(base, self.model.inputs(norm, a)).to(dtype)
-                mb = _batch_rows(layouts, lrows, pred)
-                violated = self.spec.margin(mb) <= 0
-            # <=: clamp(max=0) passes its gradient at 0; the graph (and the backward) covers only the
-            # violating predictions
-            if bool(violated.any()):
-                sub = torch.nonzero(violated).flatten()
-                pred = self.model.predict(base[sub], self.model.inputs(norm[sub], a[sub]), detach=True)
-                part = self.shaping.of_margin(
-                    self.spec.margin(_batch_rows(mb, sub, pred.to(dtype)))
-                )
-                c_term = -torch.ones(idx.numel()).index_put((sub,), part.float()).mean()
+            # one pass with the graph (frozen weights: the gradient reaches the actions only); the backward
+            # runs only when some prediction violates the spec: elsewhere r_c = exp(min(rho, 0) / scale)
+            # is exactly 1 with zero gradient (clamp passes its gradient at rho = 0, which counts)
+            pred = self.model.predict(base, self.model.inputs(norm, a), detach=True)
+            rho = self.spec.margin(_batch_rows(layouts, lrows, pred.to(self.spec.dtype)))
+            if bool((rho <= 0).any()):
+                c_term = -self.shaping.of_margin(rho).float().mean()
             else:
                 c_term = torch.full((), -1.0)  # r_c = 1 on every row
         else:

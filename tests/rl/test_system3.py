@@ -264,8 +264,8 @@ def test_discrete_constraint_term_is_the_expectation_over_all_actions(tmp_path: 
     gradient reaches the policy only (the model's parameters get only ``beta * L_model``'s)."""
     import gymnasium as gym
 
-    from s3formal.rl.config import TrainConfig, resolve
     import s3formal.envs  # noqa: F401
+    from s3formal.rl.config import TrainConfig, resolve
     from s3formal.rl.train import build_algorithm
 
     env = gym.make(GRID[0])
