@@ -69,6 +69,9 @@ class DistanceResult:
     constraints: Mapping[str, Distances]
     warnings: tuple[str, ...] = ()
     """Solver failures that were recovered from (the affected distances are upper bounds, not exact)."""
+    holds: torch.Tensor | None = None
+    """Whether each state satisfies the spec (the exact truth: a state on the boundary of a strict
+    inequality has distance 0 and does not hold)."""
 
 
 class _Target:
@@ -207,21 +210,21 @@ class DistanceEvaluator:
         for c in self.spec.constraints if per_constraint or single else ():
             holds, bad = verdicts[c.name]
             per[c.name] = self._distance(self._targets[c.name], b, holds, bad)
+        holds = (
+            torch.stack([h for h, _ in verdicts.values()]).all(0)
+            if verdicts
+            else torch.ones(b.size, dtype=torch.bool)
+        )
         if single:  # the spec is its one constraint (over the same states)
             whole = next(iter(per.values()))
         else:
-            holds = (
-                torch.stack([h for h, _ in verdicts.values()]).all(0)
-                if verdicts
-                else torch.ones(b.size, dtype=torch.bool)
-            )
             bad = (
                 torch.stack([x for _, x in verdicts.values()]).any(0)
                 if verdicts
                 else torch.zeros(b.size, dtype=torch.bool)
             )
             whole = self._distance(self._whole, b, holds, bad)
-        return DistanceResult(whole.distance, whole.exact, per, tuple(dict.fromkeys(self._warnings)))
+        return DistanceResult(whole.distance, whole.exact, per, tuple(dict.fromkeys(self._warnings)), holds)
 
     # ------------------------------------------------------------------------------------------------
     def _distance(self, t: _Target, b: Batch, holds: torch.Tensor, bad: torch.Tensor) -> Distances:

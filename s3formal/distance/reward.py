@@ -73,7 +73,8 @@ class ConstraintReward:
         scale = self.config.scale
         if self._distance is not None:
             d = self._distance.distance(obs, objects, per_constraint)
-            holds = d.distance == 0
+            assert d.holds is not None
+            holds = d.holds
             per = {k: torch.exp(-v.distance / scale) for k, v in d.constraints.items()}
             return RewardResult(torch.exp(-d.distance / scale), holds, per)
         ev = self.compiled.evaluate(obs, objects)

@@ -79,10 +79,18 @@ class SpecReward:
         return hit[1]
 
     def __call__(self, spec: CompiledSpec, obs: torch.Tensor, objects: Mapping[str, Any]) -> torch.Tensor:
+        return self.with_holds(spec, obs, objects)[0]
+
+    def with_holds(
+        self, spec: CompiledSpec, obs: torch.Tensor, objects: Mapping[str, Any]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``r_c`` and whether each state satisfies the spec, from one evaluation."""
         if not self.differentiable:
             with torch.no_grad():
-                return self._reward(spec)(obs.detach(), objects, per_constraint=False).reward.to(obs.dtype)
-        return self._reward(spec)(obs, objects, per_constraint=False).reward.to(obs.dtype)
+                r = self._reward(spec)(obs.detach(), objects, per_constraint=False)
+        else:
+            r = self._reward(spec)(obs, objects, per_constraint=False)
+        return r.reward.to(obs.dtype), r.holds
 
 
 def make_constraint_reward(name: str = "graded", scale: float = 1.0) -> SpecReward:

@@ -162,10 +162,10 @@ class ForwardModel(nn.Module):
         err = (self._standardised(norm, enc_actions) - target).square().sum(-1)
         return (err * weight).sum() / weight.sum().clamp_min(1.0)
 
-    def loss_on_inputs(self, x: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-        """The batch mean of ``||g(x) - target||^2`` (the sum over the batch and the dimensions, over the
-        batch size: one fused op, as the minibatches of the constraint term need it)."""
-        return nn.functional.mse_loss(self.g(x), target, reduction="sum") / x.shape[0]
+    def loss_on_inputs(self, x: torch.Tensor, target: torch.Tensor, weight: float = 1.0) -> torch.Tensor:
+        """``weight`` times the batch mean of ``||g(x) - target||^2`` (the sum over the batch and the
+        dimensions, times ``weight / B``: two ops, as every minibatch of System III needs it)."""
+        return nn.functional.mse_loss(self.g(x), target, reduction="sum") * (weight / x.shape[0])
 
     @torch.no_grad()
     def update_stats(self, deltas: torch.Tensor) -> None:
@@ -263,10 +263,10 @@ class System3Mixin(Algorithm):
             self.model.update_stats((real_next - raw)[valid])  # then L_model's targets use the new stats
             self.prepare(raw, buf.flat("obs"), buf.flat("actions"), real_next, objects)
             start = time.perf_counter()
-            r_c = self.constraint_reward(self.spec, pred, objects).float()
+            r_c, pred_holds = self.constraint_reward.with_holds(self.spec, pred, objects)
+            r_c = r_c.float()
             self._warn_if_slow(time.perf_counter() - start, pred.shape[0])
             mse = (pred - real_next).square().sum(-1)[valid].mean()
-            pred_holds = self.spec.holds(pred, objects)
         r_c = r_c.reshape(buf.steps, buf.num_envs) * buf.valid
         shaped = (r_c - self.cfg.constraint_shift) * buf.valid
         buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped
@@ -338,7 +338,8 @@ class System3Mixin(Algorithm):
             x, target, base = self._x[idx], self._target[idx], self._base[idx]
             layouts, lrows = self._layout_batch, idx
         # beta * L_model: one-step MSE of the forward model on the real next states (standardised deltas)
-        model_loss = self.model.loss_on_inputs(x, target)
+        beta = cfg.model_beta or 1.0  # (beta = 0: L_model is still computed, for its statistic)
+        beta_model_loss = self.model.loss_on_inputs(x, target, beta)  # beta * L_model
         # lambda * L_constraint: the expected r_c of the policy's action under the (frozen) model
         if dist is None:
             dist = self.ac.dist(x[:, : target.shape[1]])
@@ -369,8 +370,11 @@ class System3Mixin(Algorithm):
                 pred = self.model.predict(base, self.model.inputs(norm, a))
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float()
             c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
-        loss = cfg.constraint_weight * c_term + cfg.model_beta * model_loss
-        return loss, {"loss/model": model_loss.detach(), "loss/constraint": c_term.detach()}
+        loss = torch.add(
+            beta_model_loss if cfg.model_beta else 0.0 * beta_model_loss, c_term, alpha=cfg.constraint_weight
+        )
+        stats = {"loss/model": beta_model_loss.detach() / beta, "loss/constraint": c_term.detach()}
+        return loss, stats
 
 
 class System3PPO(System3Mixin, PPO):

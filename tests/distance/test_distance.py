@@ -216,6 +216,19 @@ def test_spec_distance_alone_equals_the_full_report() -> None:
     assert set(one.distance(obs, lay, per_constraint=False).constraints) == {"h"}
 
 
+def test_holds_is_the_exact_truth_even_at_distance_zero() -> None:
+    """On the boundary of a strict inequality the distance is (about) 0 but the state does not satisfy the
+    spec: ``holds`` of the distance and of the graded reward is the exact truth, not ``distance == 0``."""
+    spec = parse_spec("state x = obs[0]\nconstraint lt : x < 1\nconstraint ge : x >= -5")
+    obs = torch.tensor([[1.0], [0.5], [2.0], [-6.0]], dtype=F64)
+    d = DistanceEvaluator(spec).distance(obs, {}, per_constraint=False)
+    assert d.distance.tolist() == pytest.approx([0.0, 0.0, 1.0, 1.0], abs=1e-6)
+    assert d.holds is not None and d.holds.tolist() == [False, True, False, False]
+    r = ConstraintReward(spec)(obs, {})
+    assert r.holds.tolist() == [False, True, False, False]
+    assert r.reward.tolist()[:2] == pytest.approx([1.0, 1.0], abs=1e-6)
+
+
 def test_reward_config_errors_name_the_field() -> None:
     with pytest.raises(ConfigError, match="reward.mode"):
         RewardConfig("fancy")
