@@ -97,7 +97,7 @@ class ForwardModel(nn.Module):
     def inputs(self, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
         """The net's input ``[norm(s), enc(a)]``, ``Box`` actions clipped to the bounds (as the env does)."""
         if self.low is not None and self.high is not None:
-            enc_actions = torch.maximum(torch.minimum(enc_actions, self.high), self.low)
+            enc_actions = torch.clamp(enc_actions, self.low, self.high)
         return torch.cat([norm, enc_actions], dim=-1)
 
     def g(self, x: torch.Tensor, detach: bool = False, width: int | None = None) -> torch.Tensor:
