@@ -118,9 +118,6 @@ class ForwardModel(nn.Module):
                 x = layer(x)
         return x
 
-    def _standardised(self, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
-        return self.g(self.inputs(norm, enc_actions))
-
     def forward(self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor) -> torch.Tensor:
         return self.predict(raw + self.delta_mean, self.inputs(norm, enc_actions))
 
@@ -142,25 +139,11 @@ class ForwardModel(nn.Module):
         self, raw: torch.Tensor, norm: torch.Tensor, enc_actions: torch.Tensor, real_next: torch.Tensor
     ) -> torch.Tensor:
         """``L_model``: the mean over the batch of ``||g(s, a) - (s' - s - mu_D) / sigma_D||^2``."""
-        return self.loss_on_target(norm, enc_actions, self.target(raw, real_next))
+        return self.loss_on_inputs(self.inputs(norm, enc_actions), self.target(raw, real_next))
 
     def target(self, raw: torch.Tensor, real_next: torch.Tensor) -> torch.Tensor:
         """The standardised delta ``(s' - s - mu_D) / sigma_D`` that ``g`` learns."""
         return (real_next - raw - self.delta_mean) / self.delta_std
-
-    def loss_on_target(
-        self,
-        norm: torch.Tensor,
-        enc_actions: torch.Tensor,
-        target: torch.Tensor,
-        weight: torch.Tensor | None = None,
-    ) -> torch.Tensor:
-        """The squared error of the standardised delta, averaged over the batch (weighted by ``weight``, a
-        0/1 mask of the transitions to learn from, when given)."""
-        if weight is None:
-            return self.loss_on_inputs(self.inputs(norm, enc_actions), target)
-        err = (self._standardised(norm, enc_actions) - target).square().sum(-1)
-        return (err * weight).sum() / weight.sum().clamp_min(1.0)
 
     def loss_on_inputs(self, x: torch.Tensor, target: torch.Tensor, weight: float = 1.0) -> torch.Tensor:
         """``weight`` times the batch mean of ``||g(x) - target||^2`` (the sum over the batch and the

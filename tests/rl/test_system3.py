@@ -150,7 +150,7 @@ def test_forward_model_standardises_the_deltas() -> None:
     assert np.allclose(model.delta_mean.numpy(), allx.mean(0), rtol=1e-5)
     assert np.allclose(model.delta_std.numpy(), allx.std(0), rtol=1e-5)
     raw, act = torch.zeros(4, 3), torch.zeros(4, 1)
-    out = model._standardised(raw, act).detach()
+    out = model.g(model.inputs(raw, act)).detach()
     real_next = raw + model.delta_mean + model.delta_std * out  # exactly what the net predicts
     assert float(model.loss(raw, raw, act, real_next).detach()) < 1e-10
     assert torch.allclose(model(raw, raw, act), real_next)
