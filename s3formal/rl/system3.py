@@ -321,8 +321,7 @@ class System3Mixin(Algorithm):
             x, target, base = self._x[idx], self._target[idx], self._base[idx]
             layouts, lrows = self._layout_batch, idx
         # beta * L_model: one-step MSE of the forward model on the real next states (standardised deltas)
-        beta = cfg.model_beta or 1.0  # (beta = 0: L_model is still computed, for its statistic)
-        beta_model_loss = self.model.loss_on_inputs(x, target, beta)  # beta * L_model
+        beta_model_loss = self.model.loss_on_inputs(x, target, cfg.model_beta)
         # lambda * L_constraint: the expected r_c of the policy's action under the (frozen) model
         if dist is None:
             dist = self.ac.dist(x[:, : target.shape[1]])
@@ -353,10 +352,12 @@ class System3Mixin(Algorithm):
                 pred = self.model.predict(base, self.model.inputs(norm, a))
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float()
             c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
-        loss = torch.add(
-            beta_model_loss if cfg.model_beta else 0.0 * beta_model_loss, c_term, alpha=cfg.constraint_weight
-        )
-        stats = {"loss/model": beta_model_loss.detach() / beta, "loss/constraint": c_term.detach()}
+        loss = torch.add(beta_model_loss, c_term, alpha=cfg.constraint_weight)
+        with torch.no_grad():
+            model_loss = (
+                beta_model_loss / cfg.model_beta if cfg.model_beta else self.model.loss_on_inputs(x, target)
+            )
+        stats = {"loss/model": model_loss, "loss/constraint": c_term.detach()}
         return loss, stats
 
 

@@ -303,3 +303,34 @@ def test_discrete_constraint_term_is_the_expectation_over_all_actions(tmp_path: 
     ref = torch.autograd.grad(cfg.model_beta * want_m, model_params)
     assert all(torch.allclose(g, w, atol=1e-6) for g, w in zip(got, ref, strict=True))
     assert 0 < float(-want_c.detach()) < 1  # some predictions violate: the term is not trivially constant
+
+
+@pytest.mark.parametrize("beta", [0.0, 0.3])
+def test_model_loss_statistic_and_weight(tmp_path: Path, pendulum_spec: str, beta: float) -> None:
+    """``loss/model`` is ``L_model`` itself whatever ``beta`` (also 0), and the model's gradient is
+    ``beta`` times ``L_model``'s (none at all with ``beta = 0``)."""
+    import gymnasium as gym
+
+    from s3formal.rl.config import TrainConfig, resolve
+    from s3formal.rl.train import build_algorithm
+
+    env = gym.make("Pendulum-v1")
+    cfg = resolve(
+        TrainConfig(
+            env_id="Pendulum-v1", spec=pendulum_spec, method="system3", out=str(tmp_path), model_beta=beta
+        )
+    )
+    algo = build_algorithm(
+        cfg, env.observation_space, env.action_space, CompiledSpec(load_spec(pendulum_spec))
+    )
+    torch.manual_seed(0)
+    raw, acts = torch.randn(32, 3), torch.randn(32, 1)
+    algo.prepare(raw, raw, acts, raw + 0.01, {})
+    loss, stats = algo.extra_loss(None, torch.arange(32))  # type: ignore[arg-type]
+    want = algo.model.loss(raw, raw, acts, raw + 0.01)
+    assert torch.allclose(stats["loss/model"], want.detach(), rtol=1e-6)
+    params = list(algo.model.parameters())
+    got = torch.autograd.grad(loss, params, allow_unused=True)
+    ref = torch.autograd.grad(want, params)
+    for g, r in zip(got, ref, strict=True):
+        assert torch.allclose(g if g is not None else torch.zeros_like(r), beta * r, atol=1e-7)
