@@ -37,7 +37,7 @@ from s3formal.distance.atoms import (
 from s3formal.distance.convex import ConvexDisjunct, NotConvex
 from s3formal.errors import SolverError
 from s3formal.eval.compiler import FormulaCompiler
-from s3formal.eval.evaluator import CompiledSpec
+from s3formal.eval.evaluator import CompiledSpec, spec_holds
 from s3formal.eval.inputs import Batch, SetValue
 from s3formal.lang import ir
 from s3formal.lang.normal import Disjunct, NormalFormTooLarge, dnf, expand
@@ -67,11 +67,11 @@ class DistanceResult:
     distance: torch.Tensor
     exact: torch.Tensor
     constraints: Mapping[str, Distances]
+    holds: torch.Tensor
+    """Whether each state satisfies the spec: the exact truth (a state on the boundary of a strict
+    inequality is at distance about 0 and does not hold)."""
     warnings: tuple[str, ...] = ()
     """Solver failures that were recovered from (the affected distances are upper bounds, not exact)."""
-    holds: torch.Tensor | None = None
-    """Whether each state satisfies the spec (the exact truth: a state on the boundary of a strict
-    inequality has distance 0 and does not hold)."""
 
 
 class _Target:
@@ -210,11 +210,7 @@ class DistanceEvaluator:
         for c in self.spec.constraints if per_constraint or single else ():
             holds, bad = verdicts[c.name]
             per[c.name] = self._distance(self._targets[c.name], b, holds, bad)
-        holds = (
-            torch.stack([h for h, _ in verdicts.values()]).all(0)
-            if verdicts
-            else torch.ones(b.size, dtype=torch.bool)
-        )
+        holds = spec_holds(verdicts, b.size)
         if single:  # the spec is its one constraint (over the same states)
             whole = next(iter(per.values()))
         else:
@@ -224,7 +220,7 @@ class DistanceEvaluator:
                 else torch.zeros(b.size, dtype=torch.bool)
             )
             whole = self._distance(self._whole, b, holds, bad)
-        return DistanceResult(whole.distance, whole.exact, per, tuple(dict.fromkeys(self._warnings)), holds)
+        return DistanceResult(whole.distance, whole.exact, per, holds, tuple(dict.fromkeys(self._warnings)))
 
     # ------------------------------------------------------------------------------------------------
     def _distance(self, t: _Target, b: Batch, holds: torch.Tensor, bad: torch.Tensor) -> Distances:

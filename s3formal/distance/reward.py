@@ -73,10 +73,8 @@ class ConstraintReward:
         scale = self.config.scale
         if self._distance is not None:
             d = self._distance.distance(obs, objects, per_constraint)
-            assert d.holds is not None
-            holds = d.holds
             per = {k: torch.exp(-v.distance / scale) for k, v in d.constraints.items()}
-            return RewardResult(torch.exp(-d.distance / scale), holds, per)
+            return RewardResult(torch.exp(-d.distance / scale), d.holds, per)
         ev = self.compiled.evaluate(obs, objects)
         if self.config.mode == "binary":
             per = {k: v.holds.to(ev.margin.dtype) for k, v in ev.constraints.items()}

@@ -148,10 +148,7 @@ class CompiledSpec:
         """(B,) bool: whether each state satisfies the spec (exact comparisons; NaN reads violate): the
         ``holds`` of :meth:`evaluate`, without its margins, domain and NaN reports."""
         b = self.batch(obs, objects)
-        verdicts = self.verdicts(b)
-        if not verdicts:
-            return torch.ones(b.size, dtype=torch.bool)
-        return torch.stack([h for h, _ in verdicts.values()]).all(dim=0)
+        return spec_holds(self.verdicts(b), b.size)
 
     def verdicts(self, b: Batch) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
         """Per constraint: (holds, bad) for a prepared batch, without the rest of :meth:`evaluate`."""
@@ -186,6 +183,14 @@ class CompiledSpec:
             margin = torch.full((n,), math.inf, dtype=self.dtype)
             bad = torch.zeros(n, dtype=torch.bool)
         return Evaluation(holds, margin, in_domain(self.spec, b), bad, results, bad_inputs(self.spec, b))
+
+
+def spec_holds(verdicts: Mapping[str, tuple[torch.Tensor, torch.Tensor]], n: int) -> torch.Tensor:
+    """(n,) bool: the spec holds where every constraint's verdict (from :meth:`CompiledSpec.verdicts`)
+    does; everywhere for a spec without constraints."""
+    if not verdicts:
+        return torch.ones(n, dtype=torch.bool)
+    return torch.stack([h for h, _ in verdicts.values()]).all(dim=0)
 
 
 def _finish(
