@@ -8,11 +8,13 @@
 from __future__ import annotations
 
 from s3formal.envs import classic as _classic
+from s3formal.envs import toy as _toy
 
 
 def register_all() -> None:
     """Register every s3formal environment id (idempotent)."""
     _classic.register()
+    _toy.register()
     try:
         from s3formal.envs import world as _world
     except ImportError:  # pragma: no cover - the worlds package is optional in partial installs

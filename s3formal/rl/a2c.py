@@ -6,13 +6,12 @@ One gradient step per rollout of ``num_steps`` (default 5) steps in ``N`` envs, 
         (+ the algorithm's extra term: System III's lambda * L_c + beta * L_model)
 
 with ``A_t`` GAE(gamma, lambda) (standardised over the batch when ``norm_adv``), ``R_t = A_t + V(s_t)``,
-Adam (lr 7e-4, eps 1e-5) and gradient-norm clipping at ``max_grad_norm``. The asynchronous workers of A3C
-are replaced by the vector env's synchronous ones (the usual A2C reading).
+Adam (lr 7e-4, eps 1e-5) and gradient-norm clipping at ``max_grad_norm`` (per parameter group, as in
+PPO). The asynchronous workers of A3C are replaced by the vector env's synchronous ones (the usual A2C
+reading).
 """
 
 from __future__ import annotations
-
-from torch import nn
 
 from s3formal.rl.base import Algorithm, standardise
 from s3formal.rl.buffer import RolloutBuffer
@@ -36,9 +35,7 @@ class A2C(Algorithm):
         loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy + extra
         self.optimizer.zero_grad()
         loss.backward()
-        nn.utils.clip_grad_norm_(
-            [p for g in self.optimizer.param_groups for p in g["params"]], cfg.max_grad_norm
-        )
+        self.clip_gradients()
         self.optimizer.step()
         return {
             **{k: float(v) for k, v in stats.items()},

@@ -70,14 +70,31 @@ class Algorithm:
         self.filter = self.make_filter(envs)
 
     def build(self) -> None:
-        """Create the optimisers (after subclasses have added their modules)."""
-        params = [*self.ac.parameters(), *self.extra.parameters()]
-        if self.cost_critic is not None:
-            params += list(self.cost_critic.parameters())
-        assert self.cfg.lr is not None
+        """Create the optimiser (after subclasses have added their modules): one Adam whose parameter
+        groups each have their own learning rate and gradient-norm bound (:meth:`param_groups`)."""
+        groups = self.param_groups()
+        for g in groups:
+            g["base_lr"] = g["lr"]  # set_lr scales every group's own rate
         # fused: one kernel over every parameter tensor; on CPU "foreach" still dispatches about ten ops per
         # tensor and step (290 us against 100 us per step for PPO + System III's 19 tensors here)
-        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, eps=1e-5, fused=True)
+        self.optimizer = torch.optim.Adam(groups, lr=groups[0]["lr"], eps=1e-5, fused=True)
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        """The optimiser's groups: the policy with its critics (``lr``, ``max_grad_norm``), then the further
+        modules of :attr:`extra` (System III's forward model), each group clipped on its own."""
+        assert self.cfg.lr is not None
+        params = list(self.ac.parameters())
+        if self.cost_critic is not None:
+            params += list(self.cost_critic.parameters())
+        return [
+            {"params": params, "lr": self.cfg.lr, "max_grad_norm": self.cfg.max_grad_norm, "name": "policy"}
+        ]
+
+    def clip_gradients(self) -> None:
+        """Clip the gradient norm of each parameter group at the group's own bound, so that one group's
+        gradients (the forward model's loss) never change the size of another's step (the policy's)."""
+        for g in self.optimizer.param_groups:
+            nn.utils.clip_grad_norm_(g["params"], g["max_grad_norm"])
 
     # -- acting ---------------------------------------------------------------------------------------
     def act(
@@ -175,9 +192,10 @@ class Algorithm:
         converts those of its last call (no sync per minibatch)."""
         return torch.zeros(()), {}
 
-    def set_lr(self, lr: float) -> None:
+    def scale_lr(self, fraction: float) -> None:
+        """Set every group's learning rate to ``fraction`` of its configured one (linear annealing)."""
         for group in self.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = group["base_lr"] * fraction
 
     # -- checkpoints ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

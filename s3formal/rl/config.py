@@ -76,6 +76,8 @@ class TrainConfig:
     constraint_weight: float = 0.15  # lambda of loss = L_policy + lambda * L_constraint + beta * L_model
     model_beta: float = 0.3
     model_hidden: tuple[int, ...] = (64, 64)
+    model_lr: float | None = None  # the forward model's learning rate (None: lr)
+    model_max_grad_norm: float | None = None  # the model's own gradient-norm clip (None: max_grad_norm)
     constraint_reward: str = "graded"  # graded | binary | margin (s3formal.distance.reward)
     constraint_scale: float = 1.0
     ignore_env_reward: bool = False
@@ -177,8 +179,9 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         "constraint_shift",
     ):
         _real(out, name, 0.0)
-    if out.target_kl is not None:
-        _real(out, "target_kl", 0.0, lo_open=True)
+    for name in ("target_kl", "model_lr", "model_max_grad_norm"):
+        if getattr(out, name) is not None:
+            _real(out, name, 0.0, lo_open=True)
     if out.batch_size % out.num_minibatches:
         raise ConfigError(
             f"num_minibatches: {out.num_minibatches} does not divide the batch num_envs * num_steps = "

@@ -9,8 +9,10 @@ Per update, on the rollout's valid transitions (the autoreset steps are masked o
                       (+ the algorithm's extra term: System III's lambda * L_c + beta * L_model)
 
 ``update_epochs`` passes over the batch in ``num_minibatches`` shuffled minibatches, Adam (lr 3e-4,
-eps 1e-5), global gradient-norm clipping at ``max_grad_norm``, optional early stop at ``target_kl`` on the
-estimator ``E[(ratio - 1) - log ratio]``. Advantages are standardised over the whole batch (``norm_adv``).
+eps 1e-5), gradient-norm clipping at ``max_grad_norm`` per parameter group (System III's forward model is
+its own group, so its loss never changes the size of the policy's step), optional early stop at
+``target_kl`` on the estimator ``E[(ratio - 1) - log ratio]``. Advantages are standardised over the
+whole batch (``norm_adv``).
 :func:`ppo_update` is shared with PPO-Lag (``ppo_lag.py``), which passes the penalised advantage.
 """
 
@@ -19,7 +21,6 @@ from __future__ import annotations
 import math
 
 import torch
-from torch import nn
 
 from s3formal.rl.base import Algorithm, standardise
 from s3formal.rl.buffer import RolloutBuffer
@@ -46,7 +47,6 @@ def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
     valid = buf.valid_indices()
     mb_size = max(1, math.ceil(valid.numel() / cfg.num_minibatches))
     vclip = cfg.clip_coef if cfg.clip_vloss else None
-    params = [p for g in algo.optimizer.param_groups for p in g["params"]]
     stats: dict[str, float] = {}
     extra_stats: dict[str, torch.Tensor] = {}
     clipfracs: list[float] = []
@@ -79,7 +79,7 @@ def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
             loss = loss + extra
             algo.optimizer.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+            algo.clip_gradients()  # per parameter group: the model's loss never shrinks the policy's step
             algo.optimizer.step()
         if cfg.target_kl is not None and approx_kl.item() > cfg.target_kl:
             break

@@ -19,8 +19,11 @@ the constraint signal needs only the spec and the model, not the env's cost. On 
    Safety-Gym mode); ``shift = constraint_shift`` is 0 (the paper's bonus form) or 1 (a penalty, 0 when
    satisfied: for tasks whose episodes end at a goal, where a bonus per safe step outweighs the goal).
 3. Objective. ``loss = L_policy + lambda * L_constraint + beta * L_model`` (lambda = 0.15, beta = 0.3,
-   lr 1e-3, one Adam over policy, critic and model). We read the paper's constraint term as the expected
-   constraint reward of the policy's *next* action under the model, maximised:
+   lr 1e-3), one Adam with two parameter groups: policy and critics, and the model (``model_lr``), each
+   with its own gradient-norm clip (``max_grad_norm``, ``model_max_grad_norm``): ``L_model`` reaches only
+   the model's parameters, and with one shared clip its gradient norm would shrink the policy's step. We
+   read the paper's constraint term as the expected constraint reward of the policy's *next* action
+   under the model, maximised:
 
        L_constraint = -E_s[ E_{a ~ pi_theta(.|s)} r_c(f(s, a), L) ]
 
@@ -210,7 +213,17 @@ class System3Mixin(Algorithm):
     def build(self) -> None:
         obs_dim = int(self.obs_space.shape[0])  # type: ignore[index]
         self.extra["model"] = ForwardModel(obs_dim, self.action_space, self.cfg.model_hidden)
-        super().build()  # one Adam over policy, critic and model
+        super().build()  # one Adam: the policy's group and the model's (param_groups)
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        """The policy's group, then the forward model's with its own learning rate and gradient clip: a
+        shared clip let the model's gradient norm (2 to 6 on PointGoal1) scale the policy's step down 4 to
+        20 times."""
+        cfg = self.cfg
+        lr = cfg.model_lr if cfg.model_lr is not None else cfg.lr
+        clip = cfg.model_max_grad_norm if cfg.model_max_grad_norm is not None else cfg.max_grad_norm
+        model = {"params": list(self.model.parameters()), "lr": lr, "max_grad_norm": clip, "name": "model"}
+        return [*super().param_groups(), model]
 
     def make_filter(self, envs: list[Any]) -> ActionFilter | None:
         if self.cfg.lookahead == "model":

@@ -281,7 +281,7 @@ def train(
             if stop_after is not None and update >= stop_after:
                 break
             if cfg.anneal_lr:
-                algo.set_lr(cfg.lr * (1.0 - update / total))
+                algo.scale_lr(1.0 - update / total)
             buf = collector.collect(algo.act, algo.to_env, cfg.num_steps)
             buf.layouts = stack_objects(spec, buf.objects)
             next_obs = buf.next_raw_obs.reshape(-1, obs_dim)

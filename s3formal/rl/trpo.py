@@ -114,7 +114,6 @@ def fit_critics(algo: Algorithm, buf: RolloutBuffer) -> dict[str, float]:
     obs, ret, cret = buf.flat("obs"), buf.flat("returns"), buf.flat("cost_returns")
     valid = buf.valid_indices()
     mb_size = max(1, math.ceil(valid.numel() / cfg.num_minibatches))
-    params = [p for g in algo.optimizer.param_groups for p in g["params"]]
     v_loss = torch.zeros(())
     for _ in range(cfg.critic_epochs):
         perm = valid[torch.randperm(valid.numel())]
@@ -126,7 +125,7 @@ def fit_critics(algo: Algorithm, buf: RolloutBuffer) -> dict[str, float]:
                 loss = loss + 0.5 * (algo.cost_critic(obs[mb]) - cret[mb]).square().mean()
             algo.optimizer.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+            algo.clip_gradients()
             algo.optimizer.step()
     return {"loss/value": v_loss.item()}
 
@@ -138,7 +137,13 @@ class TRPO(Algorithm):
         if self.cost_critic is not None:
             params += list(self.cost_critic.parameters())
         assert self.cfg.lr is not None
-        self.optimizer = torch.optim.Adam(params, lr=self.cfg.lr, fused=True)
+        group = {
+            "params": params,
+            "lr": self.cfg.lr,
+            "base_lr": self.cfg.lr,
+            "max_grad_norm": self.cfg.max_grad_norm,
+        }
+        self.optimizer = torch.optim.Adam([group], lr=self.cfg.lr, fused=True)
 
     def advantage(self, buf: RolloutBuffer) -> torch.Tensor:
         adv = buf.flat("advantages").clone()

@@ -1,0 +1,540 @@
+"""The mutation check: break a core line of an algorithm and see whether the fast suite notices.
+
+    python -m tests.mutation                 # every mutant, a summary at the end
+    python -m tests.mutation --list          # the mutants, without running anything
+    python -m tests.mutation -k ppo -k gae   # only the mutants whose id contains one of the words
+    python -m tests.mutation --jobs 2        # two mutants at a time (one core each)
+
+Each mutant replaces one exact snippet of one file of ``s3formal/`` (the snippet must occur exactly once,
+so a mutant that no longer applies is reported as stale, never silently skipped) in a private copy of the
+working tree, then runs the mutant's tests there (``pytest -x``: the first failure kills it). A mutant
+that survives names a core line that no test of the default suite checks. The score is recorded in
+docs/TESTING.md. The check is not part of CI (it takes tens of minutes), but the tests it relies on are:
+they are ordinary tests of the default suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# the fast closed-form tests first (pytest -x stops at the first failure), then the rest of the package's
+RL = (
+    "tests/rl/test_gae.py",
+    "tests/rl/test_lagrange.py",
+    "tests/rl/test_updates.py",
+    "tests/rl/test_system3.py",
+    "tests/rl/test_lookahead.py",
+    "tests/rl/test_learning_fast.py",
+    "tests/rl",
+)
+EVAL = ("tests/test_eval.py", "tests/test_properties.py", "tests/test_cases.py")
+DIST = ("tests/distance", "tests/test_cases.py")
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    path: str
+    old: str
+    new: str
+    tests: tuple[str, ...] = RL
+
+
+def _m(id: str, path: str, old: str, new: str, tests: tuple[str, ...] = RL) -> Mutant:
+    return Mutant(id, "s3formal/" + path, old, new, tests)
+
+
+MUTANTS: tuple[Mutant, ...] = (
+    # -- GAE -------------------------------------------------------------------------------------------
+    _m("gae/no-discount", "rl/gae.py", "rewards + gamma * (1.0 - term)", "rewards + (1.0 - term)"),
+    _m(
+        "gae/no-bootstrap-at-truncation",
+        "rl/gae.py",
+        "gamma * (1.0 - term) * next_values",
+        "gamma * (1.0 - done) * next_values",
+    ),
+    _m(
+        "gae/bootstrap-at-termination",
+        "rl/gae.py",
+        "gamma * (1.0 - term) * next_values",
+        "gamma * next_values",
+    ),
+    _m("gae/no-lambda", "rl/gae.py", "gamma * lam * (1.0 - done[t])", "gamma * (1.0 - done[t])"),
+    _m("gae/leak-across-episodes", "rl/gae.py", "gamma * lam * (1.0 - done[t])", "gamma * lam"),
+    _m(
+        "gae/value-target",
+        "rl/gae.py",
+        "return advantages, advantages + values",
+        "return advantages, advantages",
+    ),
+    _m("gae/td-sign", "rl/gae.py", "* next_values - values", "* next_values + values"),
+    # -- PPO -------------------------------------------------------------------------------------------
+    _m(
+        "ppo/advantage-sign",
+        "rl/ppo.py",
+        "-adv * ratio, -adv * torch.clamp",
+        "adv * ratio, adv * torch.clamp",
+    ),
+    _m("ppo/ratio-inverted", "rl/ppo.py", "ratio = logratio.exp()", "ratio = (-logratio).exp()"),
+    _m("ppo/ratio-is-one", "rl/ppo.py", "ratio = logratio.exp()", "ratio = logratio.exp().detach()"),
+    _m("ppo/no-clip", "rl/ppo.py", "torch.clamp(ratio, 1 - cfg.clip_coef, 1 + cfg.clip_coef)", "ratio"),
+    _m("ppo/clip-optimistic", "rl/ppo.py", "pg_loss = torch.max(", "pg_loss = torch.min("),
+    _m(
+        "ppo/clip-range",
+        "rl/ppo.py",
+        "1 - cfg.clip_coef, 1 + cfg.clip_coef)",
+        "1 - 2 * cfg.clip_coef, 1 + 2 * cfg.clip_coef)",
+    ),
+    _m(
+        "ppo/value-loss-sign",
+        "rl/ppo.py",
+        "loss = pg_loss + cfg.vf_coef * v_loss",
+        "loss = pg_loss - cfg.vf_coef * v_loss",
+    ),
+    _m("ppo/entropy-sign", "rl/ppo.py", "- cfg.ent_coef * entropy", "+ cfg.ent_coef * entropy"),
+    _m(
+        "ppo/value-target",
+        "rl/ppo.py",
+        "unclipped = (new - target).square()",
+        "unclipped = (new - old).square()",
+    ),
+    _m(
+        "ppo/value-clip-off-old",
+        "rl/ppo.py",
+        "clipped = (old + torch.clamp(new - old, -clip, clip) - target)",
+        "clipped = (torch.clamp(new, -clip, clip) - target)",
+    ),
+    _m("ppo/no-grad-clip", "rl/ppo.py", "algo.clip_gradients()  #", "pass  #"),
+    _m(
+        "base/joint-clip",
+        "rl/base.py",
+        'nn.utils.clip_grad_norm_(g["params"], g["max_grad_norm"])',
+        "nn.utils.clip_grad_norm_([p for g in self.optimizer.param_groups for p in g['params']], "
+        "self.cfg.max_grad_norm)",
+    ),
+    _m("ppo/advantage-not-standardised", "rl/ppo.py", "adv[v] = standardise(adv[v])", "adv[v] = adv[v]"),
+    _m("ppo/no-cost-critic-loss", "rl/ppo.py", "loss = loss + cfg.vf_coef * cv_loss", "loss = loss"),
+    _m("ppo/no-extra-loss", "rl/ppo.py", "loss = loss + extra", "loss = loss"),
+    _m("ppo/one-epoch", "rl/ppo.py", "for _epoch in range(cfg.update_epochs):", "for _epoch in range(1):"),
+    # -- shared ----------------------------------------------------------------------------------------
+    _m(
+        "base/cost-gae-on-rewards", "rl/base.py", "buf.costs, buf.cost_values", "buf.rewards, buf.cost_values"
+    ),
+    _m(
+        "base/standardise-no-centre",
+        "rl/base.py",
+        "(x - x.mean()) / (x.std(unbiased=False) + eps)",
+        "x / (x.std(unbiased=False) + eps)",
+    ),
+    # -- Lagrangian ------------------------------------------------------------------------------------
+    _m(
+        "lagrange/direction",
+        "rl/lagrange.py",
+        "loss = -self.multiplier * (float(mean_episode_cost)",
+        "loss = self.multiplier * (float(mean_episode_cost)",
+    ),
+    _m(
+        "lagrange/no-clamp", "rl/lagrange.py", "self.multiplier.clamp_(min=0.0, max=self.upper_bound)", "pass"
+    ),
+    _m(
+        "lagrange/penalty-sign",
+        "rl/lagrange.py",
+        "(adv_r - lam * adv_c) / (1.0 + lam)",
+        "(adv_r + lam * adv_c) / (1.0 + lam)",
+    ),
+    _m(
+        "lagrange/no-rescale",
+        "rl/lagrange.py",
+        "(adv_r - lam * adv_c) / (1.0 + lam)",
+        "(adv_r - lam * adv_c)",
+    ),
+    _m(
+        "lagrange/pid-integral-sign",
+        "rl/lagrange.py",
+        "self.integral + self.ki * delta",
+        "self.integral - self.ki * delta",
+    ),
+    _m(
+        "lagrange/pid-derivative",
+        "rl/lagrange.py",
+        "max(0.0, self.cost_d - self.cost_ds[0])",
+        "max(0.0, self.cost_ds[0] - self.cost_d)",
+    ),
+    _m("lagrange/never-updated", "rl/base.py", "self.multiplier.update(self.last_cost)", "pass"),
+    _m(
+        "ppo_lag/ignores-lambda",
+        "rl/ppo_lag.py",
+        "ppo_update(self, buf, lagrangian_advantage(self, buf, lam))",
+        "ppo_update(self, buf, lagrangian_advantage(self, buf, 0.0))",
+    ),
+    _m(
+        "trpo_lag/ignores-lambda",
+        "rl/trpo_lag.py",
+        "trpo_step(self, buf, lagrangian_advantage(self, buf, lam))",
+        "trpo_step(self, buf, lagrangian_advantage(self, buf, 0.0))",
+    ),
+    # -- TRPO ------------------------------------------------------------------------------------------
+    _m("trpo/cg-sign", "rl/trpo.py", "x += alpha * p", "x -= alpha * p"),
+    _m("trpo/cg-no-conjugation", "rl/trpo.py", "p = r + (rr_new / rr) * p", "p = r"),
+    _m(
+        "trpo/gradient-not-natural",
+        "rl/trpo.py",
+        "step = torch.sqrt(2.0 * cfg.max_kl / xFx) * x",
+        "step = torch.sqrt(2.0 * cfg.max_kl / xFx) * g",
+    ),
+    _m(
+        "trpo/step-sign",
+        "rl/trpo.py",
+        "step = torch.sqrt(2.0 * cfg.max_kl / xFx) * x",
+        "step = -torch.sqrt(2.0 * cfg.max_kl / xFx) * x",
+    ),
+    _m("trpo/step-size", "rl/trpo.py", "torch.sqrt(2.0 * cfg.max_kl / xFx)", "(2.0 * cfg.max_kl / xFx)"),
+    _m("trpo/no-kl-check", "rl/trpo.py", "new_kl <= cfg.max_kl and ", ""),
+    _m("trpo/no-improvement-check", "rl/trpo.py", " and new_loss >= loss_old.item()", ""),
+    _m(
+        "trpo/surrogate-sign",
+        "rl/trpo.py",
+        "- old_logp).exp() * adv).mean()",
+        "- old_logp).exp() * -adv).mean()",
+    ),
+    _m("trpo/damping-sign", "rl/trpo.py", "+ cfg.cg_damping * v", "- cfg.cg_damping * v"),
+    _m(
+        "trpo/rejected-step-kept",
+        "rl/trpo.py",
+        "    if accepted < 0:\n        _set_flat(params, theta_old)\n",
+        "",
+    ),
+    _m(
+        "trpo/critic-target",
+        "rl/trpo.py",
+        "v_loss = 0.5 * (algo.ac.value(obs[mb]) - ret[mb])",
+        "v_loss = 0.5 * (algo.ac.value(obs[mb]) - 0 * ret[mb])",
+    ),
+    # -- A2C -------------------------------------------------------------------------------------------
+    _m(
+        "a2c/advantage-sign",
+        "rl/a2c.py",
+        "pg_loss = -(dist.log_prob(actions) * adv)",
+        "pg_loss = (dist.log_prob(actions) * adv)",
+    ),
+    _m("a2c/no-value-loss", "rl/a2c.py", "loss = pg_loss + cfg.vf_coef * v_loss", "loss = pg_loss"),
+    _m("a2c/no-extra-loss", "rl/a2c.py", "- cfg.ent_coef * entropy + extra", "- cfg.ent_coef * entropy"),
+    # -- System III ------------------------------------------------------------------------------------
+    _m(
+        "system3/r_c-zeroed",
+        "rl/system3.py",
+        "r_c = r_c.reshape(buf.steps, buf.num_envs) * buf.valid",
+        "r_c = 0 * r_c.reshape(buf.steps, buf.num_envs) * buf.valid",
+    ),
+    _m(
+        "system3/r_c-inverted",
+        "rl/system3.py",
+        "shaped = (r_c - self.cfg.constraint_shift) * buf.valid",
+        "shaped = (self.cfg.constraint_shift - r_c) * buf.valid",
+    ),
+    _m("system3/r_c-not-added", "rl/system3.py", "else buf.env_rewards + shaped", "else buf.env_rewards"),
+    _m(
+        "system3/r_c-on-real-state",
+        "rl/system3.py",
+        "self.constraint_reward.with_holds(self.spec, pred, objects)",
+        "self.constraint_reward.with_holds(self.spec, real_next, objects)",
+    ),
+    _m(
+        "system3/model-loss-detached",
+        "rl/system3.py",
+        "return nn.functional.mse_loss(self.g(x), target",
+        "return nn.functional.mse_loss(self.g(x).detach(), target",
+    ),
+    _m(
+        "system3/model-loss-dropped",
+        "rl/system3.py",
+        "loss = torch.add(beta_model_loss, c_term",
+        "loss = torch.add(beta_model_loss.detach(), c_term",
+    ),
+    _m(
+        "system3/model-target-unstandardised",
+        "rl/system3.py",
+        "return (real_next - raw - self.delta_mean) / self.delta_std",
+        "return (real_next - raw) / self.delta_std",
+    ),
+    _m(
+        "system3/prediction-unscaled",
+        "rl/system3.py",
+        "return torch.addcmul(base, self.delta_std, self.g(x, detach))",
+        "return base + self.g(x, detach)",
+    ),
+    _m(
+        "system3/delta-mean-sign",
+        "rl/system3.py",
+        "self.delta_mean.copy_(self.delta_mean.double() + diff * b",
+        "self.delta_mean.copy_(self.delta_mean.double() - diff * b",
+    ),
+    _m(
+        "system3/constraint-teaches-model",
+        "rl/system3.py",
+        "pred = self.model.predict(base, self.model.inputs(norm, a), detach=True)",
+        "pred = self.model.predict(base, self.model.inputs(norm, a), detach=False)",
+    ),
+    _m(
+        "system3/discrete-term-sign",
+        "rl/system3.py",
+        "c_term = -(dist.probs * r_c.reshape(-1, n))",
+        "c_term = (dist.probs * r_c.reshape(-1, n))",
+    ),
+    _m(
+        "system3/margin-term-sign",
+        "rl/system3.py",
+        "c_term = -self.shaping.of_margin(rho).float().mean()",
+        "c_term = self.shaping.of_margin(rho).float().mean()",
+    ),
+    _m(
+        "system3/score-term-sign",
+        "rl/system3.py",
+        "c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()",
+        "c_term = (dist.log_prob(a) * (r_c - r_c.mean())).mean()",
+    ),
+    _m(
+        "system3/constraint-weight-ignored",
+        "rl/system3.py",
+        "c_term, alpha=cfg.constraint_weight)",
+        "c_term, alpha=0.0)",
+    ),
+    _m(
+        "system3/model-trained-on-autoreset",
+        "rl/system3.py",
+        "self.model.update_stats((real_next - raw)[valid])",
+        "self.model.update_stats(real_next - raw)",
+    ),
+    # -- look-ahead ------------------------------------------------------------------------------------
+    _m(
+        "lookahead/accepts-violation",
+        "rl/lookahead.py",
+        "return margin.min(0).values > 0,",
+        "return margin.min(0).values > -1e9,",
+    ),
+    _m("lookahead/first-step-only", "rl/lookahead.py", "margin.min(0).values > 0", "margin[0] > 0"),
+    _m(
+        "lookahead/score-sign",
+        "rl/lookahead.py",
+        "margin.clamp(max=0.0).mean(0)",
+        "-margin.clamp(max=0.0).mean(0)",
+    ),
+    _m(
+        "lookahead/proposal-ignored",
+        "rl/lookahead.py",
+        "chosen = torch.where(keep, proposal,",
+        "chosen = torch.where(keep & False, proposal,",
+    ),
+    _m(
+        "lookahead/shield-risk-sign",
+        "rl/lookahead.py",
+        "return risk <= row.min(1).values + 1e-12, -risk",
+        "return risk <= row.min(1).values + 1e-12, risk",
+    ),
+    _m(
+        "lookahead/shield-accepts-all",
+        "rl/lookahead.py",
+        "return risk <= row.min(1).values + 1e-12,",
+        "return risk <= row.max(1).values + 1e-12,",
+    ),
+    # -- the constraint reward ------------------------------------------------------------------------
+    _m(
+        "reward/graded-sign",
+        "distance/reward.py",
+        "RewardResult(torch.exp(-d.distance / scale)",
+        "RewardResult(torch.exp(d.distance / scale)",
+    ),
+    _m(
+        "reward/margin-shaping-sign",
+        "distance/reward.py",
+        "torch.exp(margin.clamp(max=0) / scale)",
+        "torch.exp(-margin.clamp(max=0) / scale)",
+    ),
+    # -- the margin compiler ---------------------------------------------------------------------------
+    _m(
+        "margin/compare-sign",
+        "eval/compiler.py",
+        'links.append(_diff(c, a) if op in ("<", "<=") else _diff(a, c))',
+        'links.append(_diff(a, c) if op in ("<", "<=") else _diff(c, a))',
+        EVAL,
+    ),
+    _m(
+        "margin/chain-max",
+        "eval/compiler.py",
+        "            return _fold(torch.minimum, links)\n        if isinstance(f, ir.Not):\n",
+        "            return _fold(torch.maximum, links)\n        if isinstance(f, ir.Not):\n",
+        EVAL,
+    ),
+    _m(
+        "margin/not-identity",
+        "eval/compiler.py",
+        "            return lambda b: -g(b)",
+        "            return g",
+        EVAL,
+    ),
+    _m(
+        "margin/and-or-swapped",
+        "eval/compiler.py",
+        "return _fold(torch.minimum if conj else torch.maximum, fns)",
+        "return _fold(torch.maximum if conj else torch.minimum, fns)",
+        EVAL,
+    ),
+    _m(
+        "margin/implies",
+        "eval/compiler.py",
+        "return lambda b: torch.maximum(-lhs(b), rhs(b))",
+        "return lambda b: torch.maximum(lhs(b), rhs(b))",
+        EVAL,
+    ),
+    _m(
+        "margin/iff",
+        "eval/compiler.py",
+        "torch.minimum(torch.maximum(-x, y), torch.maximum(x, -y))",
+        "torch.maximum(torch.maximum(-x, y), torch.maximum(x, -y))",
+        EVAL,
+    ),
+    _m(
+        "margin/forall-max",
+        "eval/compiler.py",
+        "return m.amin(dim=-1) if f.universal else m.amax(dim=-1)",
+        "return m.amax(dim=-1) if f.universal else m.amin(dim=-1)",
+        EVAL,
+    ),
+    _m(
+        "margin/mask-ignored",
+        "eval/compiler.py",
+        "                    m = torch.where(mask, m, fill)\n",
+        "                    pass\n",
+        EVAL,
+    ),
+    _m(
+        "margin/inf-norm-as-1",
+        "eval/compiler.py",
+        "return (lambda b: torch.abs(arg(b)).amax(dim=-1)), 0",
+        "return (lambda b: torch.abs(arg(b)).sum(dim=-1)), 0",
+        EVAL,
+    ),
+    _m(
+        "margin/1-norm-as-inf",
+        "eval/compiler.py",
+        "return (lambda b: torch.abs(arg(b)).sum(dim=-1)), 0",
+        "return (lambda b: torch.abs(arg(b)).amax(dim=-1)), 0",
+        EVAL,
+    ),
+    _m(
+        "margin/smooth-min-sign",
+        "eval/compiler.py",
+        "-tau * torch.logsumexp(-torch.stack(",
+        "tau * torch.logsumexp(torch.stack(",
+        EVAL,
+    ),
+    _m("margin/smooth-max-no-log-n", "eval/compiler.py", "/ tau, 0) - n_log)", "/ tau, 0))", EVAL),
+    _m("truth/strict-as-nonstrict", "eval/compiler.py", '"<": torch.lt,', '"<": torch.le,', EVAL),
+    _m(
+        "truth/exists-as-forall",
+        "eval/compiler.py",
+        "return t.all(dim=-1) if f.universal else t.any(dim=-1)",
+        "return t.all(dim=-1)",
+        EVAL,
+    ),
+    _m(
+        "truth/empty-set-neutral",
+        "eval/compiler.py",
+        "neutral = torch.tensor(f.universal)",
+        "neutral = torch.tensor(not f.universal)",
+        EVAL,
+    ),
+    _m(
+        "nan/unchecked-reads",
+        "eval/compiler.py",
+        "    return states, objects, sets\n",
+        "    return (), (), ()\n",
+        EVAL,
+    ),
+)
+
+
+def _copy_tree(dst: Path) -> None:
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout.split("\n")
+    for rel in filter(None, files):
+        src = ROOT / rel
+        if src.is_file():
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dst / rel)
+
+
+def _run(m: Mutant, timeout: float) -> tuple[str, float, str]:
+    """Apply ``m`` to a private copy and run its tests: ('killed' | 'survived' | 'stale' | 'timeout')."""
+    original = (ROOT / m.path).read_text(encoding="utf-8")
+    if original.count(m.old) != 1:
+        return "stale", 0.0, f"the snippet occurs {original.count(m.old)} times in {m.path}"
+    with tempfile.TemporaryDirectory(prefix="s3mut-") as tmp:
+        work = Path(tmp)
+        _copy_tree(work)
+        (work / m.path).write_text(original.replace(m.old, m.new), encoding="utf-8")
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
+        cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *m.tests]
+        t0 = time.monotonic()
+        try:
+            p = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=timeout, env=env)
+        except subprocess.TimeoutExpired:
+            return "timeout", time.monotonic() - t0, ""
+        dt = time.monotonic() - t0
+        tail = (p.stdout.strip().splitlines() or [""])[-1]
+        if p.returncode == 0:
+            return "survived", dt, tail
+        failed = next((ln for ln in p.stdout.splitlines() if ln.startswith("FAILED")), tail)
+        return "killed", dt, failed
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.mutation", description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "-k", action="append", default=[], help="only mutants whose id contains this (repeatable)"
+    )
+    ap.add_argument("--list", action="store_true", help="list the mutants and exit")
+    ap.add_argument("--jobs", type=int, default=1, help="mutants run at once (default 1)")
+    ap.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant (default 900)")
+    args = ap.parse_args(argv)
+    chosen = [m for m in MUTANTS if not args.k or any(k in m.id for k in args.k)]
+    if args.list:
+        for m in chosen:
+            print(f"{m.id:40s} {m.path}")
+        return 0
+    results: dict[str, tuple[str, float, str]] = {}
+
+    def one(m: Mutant) -> None:
+        results[m.id] = r = _run(m, args.timeout)
+        print(f"{r[0]:9s} {m.id:40s} {r[1]:6.1f} s  {r[2]}", flush=True)
+
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        list(pool.map(one, chosen))
+    counts = {
+        k: sum(1 for r in results.values() if r[0] == k) for k in ("killed", "survived", "stale", "timeout")
+    }
+    total = len(chosen) - counts["stale"]
+    print(
+        f"\n{counts['killed']} of {total} mutants killed"
+        f" ({counts['survived']} survived, {counts['timeout']} timed out, {counts['stale']} stale)"
+    )
+    for mid, r in results.items():
+        if r[0] != "killed":
+            print(f"  {r[0]}: {mid}")
+    return 0 if counts["survived"] == counts["stale"] == counts["timeout"] == 0 else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
