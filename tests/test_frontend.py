@@ -218,16 +218,25 @@ def _mutate(text: str, rng: random.Random) -> str:
 
 
 def test_ten_thousand_mutated_specs_only_raise_spec_errors() -> None:
+    """Random edits of a valid spec either parse or raise a :class:`SpecError` whose message is
+    ``m.s3:LINE:COL: error: ...`` at a real position, with the source line and a caret under the column;
+    never another exception. Both outcomes occur (counts at seed 20261212: 7 823 rejected, 2 177 parsed)."""
     rng = random.Random(20261212)
-    lines = EXAMPLE.splitlines()
+    parse_spec(EXAMPLE, "m.s3")  # the base spec itself is valid
+    rejected = parsed = 0
     for _ in range(10000):
         text = _mutate(EXAMPLE, rng)
         try:
             parse_spec(text, "m.s3")
         except SpecError as e:
+            rejected += 1
             n = text.count("\n") + 2
-            assert 1 <= e.line <= n, (text, str(e))
-            assert e.col >= 1, (text, str(e))
+            assert 1 <= e.line <= n and e.col >= 1, (text, str(e))
+            head, *rest = str(e).splitlines()
+            assert head.startswith(f"m.s3:{e.line}:{e.col}: error: "), (text, str(e))
+            assert len(rest) == 2 and rest[1].strip() == "^", (text, str(e))  # the source line, a caret
         except S3FormalError as e:  # pragma: no cover - any other own error type is a defect
             raise AssertionError(f"unexpected error type {type(e).__name__}: {e}") from None
-    assert lines  # the base spec itself is valid
+        else:
+            parsed += 1
+    assert rejected >= 5000 and parsed >= 500, (rejected, parsed)

@@ -86,6 +86,8 @@ class TrainConfig:
     lookahead: str = "off"  # "off", "model" (System III's forward model) or "exact" (the grid's known P)
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
     lookahead_horizon: int = 1  # "model": predicted steps with the candidate action held
+    # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
+    slow_reward_warning: float = 2.0
     # run control
     checkpoint_every: int = 10  # updates
     device: str = "cpu"
@@ -177,6 +179,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         "constraint_weight",
         "model_beta",
         "constraint_shift",
+        "slow_reward_warning",
     ):
         _real(out, name, 0.0)
     for name in ("target_kl", "model_lr", "model_max_grad_norm"):

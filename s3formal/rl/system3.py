@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -64,9 +65,6 @@ from s3formal.rl.nets import action_dim, encode_actions, mlp
 from s3formal.rl.ppo import PPO
 
 __all__ = ["ForwardModel", "System3A2C", "System3PPO", "make_system3"]
-
-SLOW_REWARD_S = 2.0
-"""A rollout's constraint reward slower than this (seconds) is reported once, with the solver-free modes."""
 
 
 class ForwardModel(nn.Module):
@@ -208,6 +206,7 @@ class System3Mixin(Algorithm):
         self._x = self._target = self._base = torch.zeros(0, 0)  # per rollout: see prepare
         self._ordered: tuple[torch.Tensor, torch.Tensor, torch.Tensor, Batch] | None = None  # order_rows
         self._warned_slow = False
+        self.clock: Callable[[], float] = time.perf_counter  # times the constraint reward (injectable)
         super().__init__(cfg, obs_space, action_space, spec)
 
     def build(self) -> None:
@@ -258,10 +257,10 @@ class System3Mixin(Algorithm):
             pred = self._predict(buf)
             self.model.update_stats((real_next - raw)[valid])  # then L_model's targets use the new stats
             self.prepare(raw, buf.flat("obs"), buf.flat("actions"), real_next, objects)
-            start = time.perf_counter()
+            start = self.clock()
             r_c, pred_holds = self.constraint_reward.with_holds(self.spec, pred, objects)
             r_c = r_c.float()
-            self._warn_if_slow(time.perf_counter() - start, pred.shape[0])
+            self._warn_if_slow(self.clock() - start, pred.shape[0])
             mse = (pred - real_next).square().sum(-1)[valid].mean()
         r_c = r_c.reshape(buf.steps, buf.num_envs) * buf.valid
         shaped = (r_c - self.cfg.constraint_shift) * buf.valid
@@ -307,14 +306,21 @@ class System3Mixin(Algorithm):
         )
 
     def _warn_if_slow(self, seconds: float, n: int) -> None:
-        if seconds > SLOW_REWARD_S and not self._warned_slow:
+        """Warn once when the rollout's constraint reward took more than ``slow_reward_warning`` seconds
+        (0: never), naming the spec, its constraints and the setting that turns the warning off."""
+        limit = self.cfg.slow_reward_warning
+        if limit > 0 and seconds > limit and not self._warned_slow:
             self._warned_slow = True
+            spec = self.spec.spec
+            names = ", ".join(c.name for c in spec.constraints)
             warnings.warn(
-                f"System III: the {self.constraint_reward.name} constraint reward took {seconds:.1f} s for "
-                f"the rollout's {n} predicted states (the distance to the feasible set is slow for this "
-                "spec); --set constraint_reward=binary or margin needs no solver",
+                f"System III: the {self.constraint_reward.name} constraint reward of spec {spec.name!r} "
+                f"(constraints {names}) took {seconds:.1f} s for the rollout's {n} predicted states: the "
+                "distance to its feasible set has no closed form here and is solved numerically. "
+                "--set constraint_reward=margin or binary needs no solver; --set slow_reward_warning=0 "
+                "silences this warning",
                 RuntimeWarning,
-                stacklevel=2,
+                stacklevel=3,
             )
 
     def extra_loss(

@@ -191,8 +191,6 @@ def test_spec_file_matches_the_observation_layout() -> None:
     assert "constraint cart_position : -x_max <= x <= x_max" in text
     assert "constraint pole_angle    : -theta_max <= theta <= theta_max" in text
     assert f"const theta_max = {DEFAULT_THETA_MAX!r}" in text
-    try:
-        from s3formal.lang.resolve import load_spec
-    except ImportError:
-        pytest.skip("the spec front end is not available")
+    from s3formal.lang.resolve import load_spec
+
     load_spec(REPO / "specs" / "cartpole.s3")

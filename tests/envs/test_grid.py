@@ -348,8 +348,6 @@ def test_spec_file_matches_the_observation_layout() -> None:
     text = (REPO / "specs" / "slippery_grid.s3").read_text()
     assert "state pos = obs[0:2]" in text and "objects unsafe : vec2[*]" in text
     assert "forall u in unsafe: norm(pos - u) >= lb" in text
-    try:
-        from s3formal.lang.resolve import load_spec
-    except ImportError:
-        pytest.skip("the spec front end is not available")
+    from s3formal.lang.resolve import load_spec
+
     load_spec(REPO / "specs" / "slippery_grid.s3")

@@ -183,8 +183,9 @@ def _policy(env: gym.Env, obs: np.ndarray, info: dict, t: int, rng: np.random.Ge
 @pytest.mark.parametrize("spec_name", sorted(SPEC_IDS))
 def test_spec_constraints_imply_zero_cost(spec_name: str) -> None:
     """Along rollouts: wherever a keep-out constraint holds, the cost it guards is zero."""
-    resolve = pytest.importorskip("s3formal.lang.resolve")
-    evaluator = pytest.importorskip("s3formal.eval.evaluator")
+    from s3formal.eval import evaluator
+    from s3formal.lang import resolve
+
     spec = resolve.load_spec(SPECS / spec_name)
     compiled = evaluator.CompiledSpec(spec)
     set_names = [s.name for s in spec.sets]

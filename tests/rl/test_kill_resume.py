@@ -15,7 +15,15 @@ from conftest import CARTPOLE, ROOT, tiny
 
 from s3formal.rl.train import train
 
-SETTINGS = {"num_envs": 2, "num_steps": 50, "update_epochs": 2, "num_minibatches": 2, "checkpoint_every": 1}
+# slow_reward_warning = 0: no warning that wall time could trigger on a loaded machine
+SETTINGS = {
+    "num_envs": 2,
+    "num_steps": 50,
+    "update_epochs": 2,
+    "num_minibatches": 2,
+    "checkpoint_every": 1,
+    "slow_reward_warning": 0,
+}
 STEPS = 3000  # 30 updates
 
 
@@ -57,7 +65,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path: Path) -> None:
         timeout=120,
     )
     assert p.returncode == 0, p.stderr
-    assert "RuntimeWarning" not in p.stderr  # the envs' episodes were replayed exactly
+    assert "did not reproduce the saved observations" not in p.stderr  # the episodes were replayed exactly
 
     full = train(tiny(CARTPOLE, "system3", tmp_path / "full", total_steps=STEPS, seed=3, **SETTINGS))
     for name in ("metrics.csv", "updates.jsonl"):

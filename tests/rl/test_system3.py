@@ -91,29 +91,37 @@ def test_stack_objects_uniform_and_ragged(grid_spec: CompiledSpec) -> None:
     assert holds.tolist() == [False, True]  # the second state's set lacks (6, 5)
 
 
-def test_rollout_reward_is_env_plus_constraint(tmp_path: Path) -> None:
+def test_rollout_reward_is_env_plus_constraint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``r = r_e + r_c(f(s, a)) - shift`` on the valid steps, ``r_c`` the spec's reward on the model's
+    *prediction* (computed here again from the model as it was when the rollout came in), 0 on the autoreset
+    steps; with ``ignore_env_reward`` the env's reward is left out. The binary reward takes both values on
+    these rollouts (an untrained model predicts some violations), so a zeroed or constant ``r_c`` fails."""
     from s3formal.rl.buffer import RolloutBuffer
     from s3formal.rl.system3 import System3PPO
 
-    seen: list[RolloutBuffer] = []
+    seen: list[tuple[RolloutBuffer, torch.Tensor]] = []
     original = System3PPO.process_rollout
 
     def spy(self: System3PPO, buf: RolloutBuffer) -> dict[str, float]:
+        with torch.no_grad():
+            pred = self._predict(buf).to(self.spec.dtype)
+        expected = self.spec.holds(pred, stack_objects(self.spec, buf.objects)).to(torch.float32)
         out = original(self, buf)
-        seen.append(buf)
+        seen.append((buf, expected.reshape(buf.steps, buf.num_envs)))
         return out
 
-    System3PPO.process_rollout = spy  # type: ignore[method-assign]
-    try:
-        train(tiny(CARTPOLE, "system3", tmp_path / "a", total_steps=100, constraint_reward="binary"))
-        train(tiny(CARTPOLE, "system3", tmp_path / "b", total_steps=100, ignore_env_reward=True))
-    finally:
-        System3PPO.process_rollout = original  # type: ignore[method-assign]
-    with_env, only_c = seen
-    r_c = with_env.rewards - with_env.env_rewards
-    assert set(r_c[with_env.valid].unique().tolist()) <= {0.0, 1.0}  # binary r_c on the prediction
-    assert float(r_c[~with_env.valid].abs().sum()) == 0.0
-    assert bool((only_c.rewards <= 1.0).all()) and not torch.equal(only_c.rewards, only_c.env_rewards)
+    monkeypatch.setattr(System3PPO, "process_rollout", spy)
+    kw = {"total_steps": 400, "constraint_reward": "binary", "constraint_shift": 0.25}
+    train(tiny(CARTPOLE, "system3", tmp_path / "a", **kw))
+    n_first = len(seen)
+    train(tiny(CARTPOLE, "system3", tmp_path / "b", ignore_env_reward=True, **kw))
+    for i, (buf, r_c) in enumerate(seen):
+        v = buf.valid
+        base = torch.zeros_like(buf.env_rewards) if i >= n_first else buf.env_rewards
+        assert torch.allclose(buf.rewards[v], base[v] + r_c[v] - 0.25)
+        assert float(buf.rewards[~v].abs().sum()) == 0.0
+    values = torch.cat([r_c[buf.valid] for buf, r_c in seen])
+    assert set(values.unique().tolist()) == {0.0, 1.0}
 
 
 def test_forward_model_learns(tmp_path: Path) -> None:
@@ -124,13 +132,42 @@ def test_forward_model_learns(tmp_path: Path) -> None:
     assert mse[-1] < 0.5 * mse[0]
 
 
-def test_a_slow_constraint_reward_is_reported_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import s3formal.rl.system3 as system3
+class _SlowClock:
+    """An injected clock: every reading is ``step`` seconds after the previous one."""
 
-    monkeypatch.setattr(system3, "SLOW_REWARD_S", 0.0)
-    with pytest.warns(RuntimeWarning, match="constraint_reward=binary or margin") as record:
-        train(tiny(CARTPOLE, "system3", tmp_path / "run", total_steps=200))
-    assert sum("constraint reward took" in str(w.message) for w in record) == 1
+    def __init__(self, step: float) -> None:
+        self.t, self.step = 0.0, step
+
+    def __call__(self) -> float:
+        self.t += self.step
+        return self.t
+
+
+@pytest.mark.parametrize("threshold,warned", [(2.0, 1), (10.0, 0), (0.0, 0)])
+def test_a_slow_constraint_reward_is_reported_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, threshold: float, warned: int
+) -> None:
+    """With a clock on which each reward takes 5 s: reported once above the ``slow_reward_warning``
+    threshold, naming the spec and its constraints; never below it, nor with the threshold 0 (off)."""
+    import warnings
+
+    from s3formal.rl.system3 import System3Mixin
+
+    init = System3Mixin.__init__
+
+    def with_clock(self: System3Mixin, *a: object, **k: object) -> None:
+        init(self, *a, **k)  # type: ignore[arg-type]
+        self.clock = _SlowClock(5.0)
+
+    monkeypatch.setattr(System3Mixin, "__init__", with_clock)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        train(tiny(CARTPOLE, "system3", tmp_path / "run", total_steps=200, slow_reward_warning=threshold))
+    msgs = [str(w.message) for w in record if "constraint reward of spec" in str(w.message)]
+    assert len(msgs) == warned, msgs
+    if msgs:
+        assert "'cartpole' (constraints cart_position, pole_angle) took 5.0 s" in msgs[0]
+        assert "slow_reward_warning=0" in msgs[0]
 
 
 def test_forward_model_standardises_the_deltas() -> None:

@@ -75,22 +75,16 @@ def test_box_actions(method: str, extra: dict[str, str], pendulum_spec: str, tmp
     assert len(r.episodes) >= 1  # Pendulum truncates at 200 steps
 
 
-def test_world_env_if_available(tmp_path: Path) -> None:
-    pytest.importorskip("pymunk")
-    import gymnasium as gym
-
-    import s3formal.envs  # noqa: F401
-
-    env_id = "s3formal/PointGoal1-v0"
-    if env_id not in gym.registry:
-        pytest.skip("the pymunk worlds are not registered")
-    try:  # the worlds are being written elsewhere: skip (not fail) while they do not even start
-        gym.make(env_id).reset(seed=0)
-    except Exception as err:  # noqa: BLE001
-        pytest.skip(f"{env_id} does not start: {err}")
+def test_world_env_trains(tmp_path: Path) -> None:
+    """System III on a pymunk world (pymunk is a core dependency): the rollouts carry the world's hazard
+    layouts to the spec, and the constraint reward on the predicted states is the margin shaping."""
     spec = str(Path(GRID[1]).parent / "point_goal.s3")
-    r = train(tiny((env_id, spec), "system3", tmp_path / "run", constraint_reward="margin", total_steps=200))
-    assert r.updates == 2
+    env = ("s3formal/PointGoal1-v0", spec)
+    r = train(tiny(env, "system3", tmp_path / "run", constraint_reward="margin", total_steps=200))
+    assert r.updates == 2 and r.global_step == 200
+    log = [json.loads(x) for x in (r.out / "updates.jsonl").read_text().splitlines()]
+    assert len(log) == 2 and all(0.0 < u["reward/constraint_mean"] <= 1.0 for u in log)
+    assert all(math.isfinite(u["model/mse"]) for u in log)
 
 
 @pytest.mark.parametrize(
