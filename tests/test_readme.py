@@ -5,8 +5,9 @@ blocks run in a fresh interpreter from the repository root; ``sh`` blocks run li
 scratch directory that sees the repository's ``specs/``, ``experiments/`` and ``tests/`` (runs land there,
 not in the checkout). Two lines are checked against ``.ci/run`` instead of being run (the install, and the
 test command, which would run this test again): CI must run exactly what the README says. Training budgets
-are cut to a few hundred steps (``--steps``) and one test episode (``--episodes``), since the suite checks that the commands work, not what they
-learn; the one sweep command (``s3formal experiment``) runs in the slow suite, at a scale added for it.
+are cut to a few hundred steps (``--steps``) and test episodes to one (``--episodes``): the suite checks
+that the commands work, not what they learn. The one sweep command (``s3formal experiment``) runs in the
+slow suite, at a scale added for it.
 """
 
 from __future__ import annotations
