@@ -28,18 +28,24 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# the fast closed-form tests first (pytest -x stops at the first failure), then the rest of the package's
+# Each mutant runs stages of tests in turn (pytest sorts the files of one call by directory, so the order
+# is kept by separate calls): the fast closed-form tests first, then the rest of the package's tests.
 RL = (
-    "tests/rl/test_gae.py",
-    "tests/rl/test_lagrange.py",
-    "tests/rl/test_updates.py",
-    "tests/rl/test_system3.py",
-    "tests/rl/test_lookahead.py",
-    "tests/rl/test_learning_fast.py",
-    "tests/rl",
+    (
+        "tests/rl/test_gae.py",
+        "tests/rl/test_lagrange.py",
+        "tests/rl/test_updates.py",
+        "tests/rl/test_system3.py",
+        "tests/rl/test_lookahead.py",
+    ),
+    ("tests/rl/test_learning_fast.py",),
+    ("tests/rl", "tests/experiments"),
 )
-EVAL = ("tests/test_eval.py", "tests/test_properties.py", "tests/test_cases.py")
-DIST = ("tests/distance", "tests/test_cases.py")
+EVAL = (
+    ("tests/test_eval.py", "tests/test_properties.py"),
+    ("tests/test_cases.py", "tests/rl/test_system3.py"),
+)
+DIST = (("tests/distance",), ("tests/test_cases.py", "tests/rl/test_system3.py"))
 
 
 @dataclass(frozen=True)
@@ -48,10 +54,10 @@ class Mutant:
     path: str
     old: str
     new: str
-    tests: tuple[str, ...] = RL
+    tests: tuple[tuple[str, ...], ...] = RL
 
 
-def _m(id: str, path: str, old: str, new: str, tests: tuple[str, ...] = RL) -> Mutant:
+def _m(id: str, path: str, old: str, new: str, tests: tuple[tuple[str, ...], ...] = RL) -> Mutant:
     return Mutant(id, "s3formal/" + path, old, new, tests)
 
 
@@ -486,18 +492,20 @@ def _run(m: Mutant, timeout: float) -> tuple[str, float, str]:
         _copy_tree(work)
         (work / m.path).write_text(original.replace(m.old, m.new), encoding="utf-8")
         env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
-        cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *m.tests]
         t0 = time.monotonic()
-        try:
-            p = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=timeout, env=env)
-        except subprocess.TimeoutExpired:
-            return "timeout", time.monotonic() - t0, ""
-        dt = time.monotonic() - t0
-        tail = (p.stdout.strip().splitlines() or [""])[-1]
-        if p.returncode == 0:
-            return "survived", dt, tail
-        failed = next((ln for ln in p.stdout.splitlines() if ln.startswith("FAILED")), tail)
-        return "killed", dt, failed
+        tail = ""
+        for stage in m.tests:
+            cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *stage]
+            left = timeout - (time.monotonic() - t0)
+            try:
+                p = subprocess.run(cmd, cwd=work, capture_output=True, text=True, timeout=left, env=env)
+            except subprocess.TimeoutExpired:
+                return "timeout", time.monotonic() - t0, ""
+            tail = (p.stdout.strip().splitlines() or [""])[-1]
+            if p.returncode != 0:
+                failed = next((ln for ln in p.stdout.splitlines() if ln.startswith("FAILED")), tail)
+                return "killed", time.monotonic() - t0, failed
+        return "survived", time.monotonic() - t0, tail
 
 
 def main(argv: list[str] | None = None) -> int:
