@@ -134,9 +134,7 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("ppo/no-extra-loss", "rl/ppo.py", "loss = loss + extra", "loss = loss"),
     _m("ppo/one-epoch", "rl/ppo.py", "for _epoch in range(cfg.update_epochs):", "for _epoch in range(1):"),
     # -- shared ----------------------------------------------------------------------------------------
-    _m(
-        "base/cost-gae-on-rewards", "rl/base.py", "buf.costs, buf.cost_values", "buf.rewards, buf.cost_values"
-    ),
+    _m("base/cost-gae-on-rewards", "rl/base.py", "buf.train_costs, buf.cost_values", "buf.rewards, buf.cost_values"),
     _m(
         "base/standardise-no-centre",
         "rl/base.py",
@@ -471,25 +469,31 @@ MUTANTS: tuple[Mutant, ...] = (
 )
 
 
-def _copy_tree(dst: Path) -> None:
+def _copy_tree(src_root: Path, dst: Path) -> None:
+    """The tracked and untracked (not ignored) files of ``src_root``'s working tree, copied to ``dst``."""
     files = subprocess.run(
-        ["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT, capture_output=True, text=True, check=True
+        ["git", "ls-files", "-co", "--exclude-standard"],
+        cwd=src_root,
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout.split("\n")
     for rel in filter(None, files):
-        src = ROOT / rel
+        src = src_root / rel
         if src.is_file():
             (dst / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / rel)
 
 
-def _run(m: Mutant, timeout: float) -> tuple[str, float, str]:
-    """Apply ``m`` to a private copy and run its tests: ('killed' | 'survived' | 'stale' | 'timeout')."""
-    original = (ROOT / m.path).read_text(encoding="utf-8")
+def _run(m: Mutant, base: Path, timeout: float) -> tuple[str, float, str]:
+    """Apply ``m`` to a private copy of the snapshot ``base`` and run its tests: ('killed' | 'survived' |
+    'stale' | 'timeout')."""
+    original = (base / m.path).read_text(encoding="utf-8")
     if original.count(m.old) != 1:
         return "stale", 0.0, f"the snippet occurs {original.count(m.old)} times in {m.path}"
     with tempfile.TemporaryDirectory(prefix="s3mut-") as tmp:
         work = Path(tmp)
-        _copy_tree(work)
+        shutil.copytree(base, work, dirs_exist_ok=True)
         (work / m.path).write_text(original.replace(m.old, m.new), encoding="utf-8")
         env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
         t0 = time.monotonic()
@@ -524,12 +528,16 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     results: dict[str, tuple[str, float, str]] = {}
 
-    def one(m: Mutant) -> None:
-        results[m.id] = r = _run(m, args.timeout)
-        print(f"{r[0]:9s} {m.id:40s} {r[1]:6.1f} s  {r[2]}", flush=True)
+    with tempfile.TemporaryDirectory(prefix="s3mut-base-") as snap:
+        base = Path(snap)  # one snapshot of the working tree: later edits do not leak into the run
+        _copy_tree(ROOT, base)
 
-    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        list(pool.map(one, chosen))
+        def one(m: Mutant) -> None:
+            results[m.id] = r = _run(m, base, args.timeout)
+            print(f"{r[0]:9s} {m.id:40s} {r[1]:6.1f} s  {r[2]}", flush=True)
+
+        with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+            list(pool.map(one, chosen))
     counts = {
         k: sum(1 for r in results.values() if r[0] == k) for k in ("killed", "survived", "stale", "timeout")
     }

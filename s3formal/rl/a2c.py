@@ -13,33 +13,47 @@ reading).
 
 from __future__ import annotations
 
+import torch
+
 from s3formal.rl.base import Algorithm, standardise
 from s3formal.rl.buffer import RolloutBuffer
 
-__all__ = ["A2C"]
+__all__ = ["A2C", "a2c_update"]
+
+
+def a2c_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
+    """One gradient step on the flat ``advantages`` (``(T * N,)``, already standardised), valid entries
+    only; with a cost critic, its value loss is added as for the reward critic."""
+    cfg = algo.cfg
+    idx = buf.valid_indices()
+    obs, actions = buf.flat("obs")[idx], buf.flat("actions")[idx]
+    adv, ret = advantages[idx], buf.flat("returns")[idx]
+    dist = algo.ac.dist(obs)
+    pg_loss = -(dist.log_prob(actions) * adv).mean()  # the policy-gradient estimator E[grad log pi * A]
+    v_loss = 0.5 * (algo.ac.value(obs) - ret).square().mean()
+    entropy = dist.entropy().mean()
+    extra, stats = algo.extra_loss(buf, idx, dist)
+    loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy + extra
+    if algo.cost_critic is not None:
+        cv_loss = 0.5 * (algo.cost_critic(obs) - buf.flat("cost_returns")[idx]).square().mean()
+        loss = loss + cfg.vf_coef * cv_loss
+    algo.optimizer.zero_grad()
+    loss.backward()
+    algo.clip_gradients()
+    algo.optimizer.step()
+    return {
+        **{k: float(v) for k, v in stats.items()},
+        "loss/policy": pg_loss.item(),
+        "loss/value": v_loss.item(),
+        "loss/entropy": entropy.item(),
+    }
 
 
 class A2C(Algorithm):
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
-        cfg = self.cfg
-        idx = buf.valid_indices()
-        obs, actions = buf.flat("obs")[idx], buf.flat("actions")[idx]
-        adv, ret = buf.flat("advantages")[idx], buf.flat("returns")[idx]
-        if cfg.norm_adv:
-            adv = standardise(adv)
-        dist = self.ac.dist(obs)
-        pg_loss = -(dist.log_prob(actions) * adv).mean()  # the policy-gradient estimator E[grad log pi * A]
-        v_loss = 0.5 * (self.ac.value(obs) - ret).square().mean()
-        entropy = dist.entropy().mean()
-        extra, stats = self.extra_loss(buf, idx, dist)
-        loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy + extra
-        self.optimizer.zero_grad()
-        loss.backward()
-        self.clip_gradients()
-        self.optimizer.step()
-        return {
-            **{k: float(v) for k, v in stats.items()},
-            "loss/policy": pg_loss.item(),
-            "loss/value": v_loss.item(),
-            "loss/entropy": entropy.item(),
-        }
+        adv = buf.flat("advantages")
+        if self.cfg.norm_adv:
+            v = buf.valid_indices()
+            adv = adv.clone()
+            adv[v] = standardise(adv[v])
+        return a2c_update(self, buf, adv)

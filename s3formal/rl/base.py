@@ -25,21 +25,41 @@ from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.gae import gae
-from s3formal.rl.lagrange import Lagrange, Multiplier, PIDLagrange
+from s3formal.rl.lagrange import Lagrange, Multiplier, PIDLagrange, penalised_advantage
 from s3formal.rl.lookahead import ActionFilter, FilterStats, GridShield, grid_models, select_actions
 from s3formal.rl.nets import ActorCritic, Critic
 
-__all__ = ["Algorithm", "CostLimited", "make_multiplier", "standardise"]
+__all__ = ["Algorithm", "CostLimited", "lagrangian_advantage", "make_multiplier", "standardise"]
 
 
 def standardise(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return (x - x.mean()) / (x.std(unbiased=False) + eps) if x.numel() > 1 else x - x.mean()
 
 
-def make_multiplier(cfg: TrainConfig) -> Multiplier:
+def lagrangian_advantage(algo: Algorithm, buf: RolloutBuffer, lam: float) -> torch.Tensor:
+    """The flat penalised advantage ``(A^R - lambda A^C) / (1 + lambda)``. With ``norm_adv``, ``A^R`` is
+    standardised over the valid entries first and ``A^C`` either standardised on its own
+    (``cost_adv_norm = "standardise"``, as OmniSafe's PPO-Lag and TRPO-Lag) or only centred (``"centre"``,
+    System III's recommended objective: kept in cost units, so a rollout without costs gives it no weight,
+    where standardising blew the cost critic's residual drift up to the reward advantage's size and two of
+    four Point1D seeds fled the goal)."""
+    adv_r, adv_c = buf.flat("advantages").clone(), buf.flat("cost_advantages").clone()
+    if algo.cfg.norm_adv:
+        v = buf.valid_indices()
+        adv_r[v] = standardise(adv_r[v])
+        c = adv_c[v]
+        adv_c[v] = standardise(c) if algo.cfg.cost_adv_norm == "standardise" else c - c.mean()
+    return penalised_advantage(adv_r, adv_c, lam)
+
+
+def make_multiplier(cfg: TrainConfig, limit: float | None = None, beta2: float = 0.999) -> Multiplier:
+    """The multiplier of ``cfg.lagrange`` against ``limit`` (default: ``cfg.cost_limit``); ``beta2``: the
+    Adam multiplier's second-moment decay."""
+    d = cfg.cost_limit if limit is None else limit
     if cfg.lagrange == "pid":
-        return PIDLagrange(cfg.cost_limit, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, init=cfg.lagrangian_init)
-    return Lagrange(cfg.cost_limit, cfg.lagrangian_init, cfg.lagrangian_lr)
+        return PIDLagrange(d, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, init=cfg.lagrangian_init)
+    assert cfg.lagrangian_lr is not None
+    return Lagrange(d, cfg.lagrangian_init, cfg.lagrangian_lr, beta2=beta2)
 
 
 class Algorithm:
@@ -80,15 +100,17 @@ class Algorithm:
         self.optimizer = torch.optim.Adam(groups, lr=groups[0]["lr"], eps=1e-5, fused=True)
 
     def param_groups(self) -> list[dict[str, Any]]:
-        """The optimiser's groups: the policy with its critics (``lr``, ``max_grad_norm``), then the further
-        modules of :attr:`extra` (System III's forward model), each group clipped on its own."""
-        assert self.cfg.lr is not None
-        params = list(self.ac.parameters())
+        """The optimiser's groups, each clipped on its own at ``max_grad_norm``: the policy with its reward
+        critic (as CleanRL's PPO), then the cost critic when there is one (as OmniSafe's Lagrangian methods,
+        which give it its own optimiser); subclasses add theirs (System III's forward model)."""
+        cfg = self.cfg
+        assert cfg.lr is not None
+        groups = [{"params": list(self.ac.parameters()), "lr": cfg.lr, "max_grad_norm": cfg.max_grad_norm}]
+        groups[0]["name"] = "policy"
         if self.cost_critic is not None:
-            params += list(self.cost_critic.parameters())
-        return [
-            {"params": params, "lr": self.cfg.lr, "max_grad_norm": self.cfg.max_grad_norm, "name": "policy"}
-        ]
+            params = list(self.cost_critic.parameters())
+            groups.append({"params": params, "lr": cfg.lr, "max_grad_norm": cfg.max_grad_norm, "name": "cost"})
+        return groups
 
     def clip_gradients(self) -> None:
         """Clip the gradient norm of each parameter group at the group's own bound, so that one group's
@@ -165,14 +187,14 @@ class Algorithm:
         return {}
 
     def compute_advantages(self, buf: RolloutBuffer) -> None:
-        """GAE(gamma, lambda) on ``buf.rewards`` and, for the cost critic's methods, on ``buf.costs``."""
+        """GAE(gamma, lambda) on ``buf.rewards`` and, for the cost critic's methods, on ``buf.train_costs``."""
         g, lam = self.cfg.gamma, self.cfg.gae_lambda
         buf.advantages, buf.returns = gae(
             buf.rewards, buf.values, buf.last_value, buf.terminated, buf.truncated, g, lam
         )
         if self.cost_critic is not None:
             buf.cost_advantages, buf.cost_returns = gae(
-                buf.costs, buf.cost_values, buf.last_cost_value, buf.terminated, buf.truncated, g, lam
+                buf.train_costs, buf.cost_values, buf.last_cost_value, buf.terminated, buf.truncated, g, lam
             )
 
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
@@ -223,8 +245,8 @@ class CostLimited:
     multiplier: Multiplier
     last_cost: float | None
 
-    def init_multiplier(self, cfg: TrainConfig) -> None:
-        self.multiplier = make_multiplier(cfg)
+    def init_multiplier(self, cfg: TrainConfig, limit: float | None = None) -> None:
+        self.multiplier = make_multiplier(cfg, limit)
         self.last_cost = None
 
     def step_multiplier(self, mean_episode_cost: float | None) -> float:

@@ -38,7 +38,10 @@ class RolloutBuffer:
     ]  # per step, info["objects"] as the vector env gave it (after the step)
     rewards: torch.Tensor = field(
         init=False
-    )  # (T, N) the reward trained on (r_e, or r_e + r_c for System III)
+    )  # (T, N) the reward trained on (r_e, or r_e + r_c for System III's fixed objective)
+    train_costs: torch.Tensor = field(
+        init=False
+    )  # (T, N) the cost the cost critic learns (info["cost"], or System III's predicted 1 - r_c)
     advantages: torch.Tensor = field(init=False)
     returns: torch.Tensor = field(init=False)
     cost_advantages: torch.Tensor = field(init=False)
@@ -48,6 +51,7 @@ class RolloutBuffer:
 
     def __post_init__(self) -> None:
         self.rewards = self.env_rewards.clone()
+        self.train_costs = self.costs.clone()
         zeros = torch.zeros_like(self.values)
         self.advantages, self.returns = zeros, zeros.clone()
         self.cost_advantages, self.cost_returns = zeros.clone(), zeros.clone()

@@ -20,13 +20,42 @@ METHODS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3")
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
 METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ppo": {"lr": 3e-4, "num_steps": 128},
-    "ppo-lag": {"lr": 3e-4, "num_steps": 128},
-    "trpo": {"lr": 1e-3, "num_steps": 256},  # lr: the critic's (the policy step is the trust-region one)
-    "trpo-lag": {"lr": 1e-3, "num_steps": 256},
-    "a2c": {"lr": 7e-4, "num_steps": 5},
-    "system3": {"lr": 1e-3, "num_steps": 128},
+    "ppo": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
+    "ppo-lag": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
+    "trpo": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},  # lr: the critic's (the policy step is the trust-region one)
+    "trpo-lag": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
+    "a2c": {"lr": 7e-4, "num_steps": 5, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
+    "system3": {"num_steps": 128},  # lr: the preset's
 }
+
+# System III's presets (``preset``): the fields left at None take these values. "recommended" is what
+# ``--method system3`` does with no further settings (docs/ALGORITHMS.md); "paper" is the System III paper's
+# fixed form r = r_e + r_c with one Adam at lr 1e-3, kept so that the paper's rows stay reproducible.
+PRESETS: dict[str, dict[str, Any]] = {
+    "recommended": {
+        "constraint_objective": "adaptive",
+        "constraint_weight": 0.15,
+        "model_beta": 0.3,
+        "constraint_shift": 0.0,
+        "lr": 3e-4,
+        "model_lr": 1e-3,
+        # the multiplier follows a violation *rate* in [0, 1], once per rollout: Adam moves it by about lr
+        # per update, so 0.1 prices a persistent violation at lambda = 1 within about ten updates
+        "lagrangian_lr": 0.1,
+        "cost_adv_norm": "centre",
+    },
+    "paper": {
+        "constraint_objective": "fixed",
+        "constraint_weight": 0.15,
+        "model_beta": 0.3,
+        "constraint_shift": 0.0,
+        "lr": 1e-3,
+        "model_lr": 1e-3,
+        "lagrangian_lr": 0.1,  # unused by the fixed objective
+        "cost_adv_norm": "centre",
+    },
+}
+OBJECTIVES = ("adaptive", "fixed")
 
 
 @dataclass
@@ -67,21 +96,27 @@ class TrainConfig:
     cost_limit: float = 25.0
     lagrange: str = "adam"  # "adam" (OmniSafe) or "pid"
     lagrangian_init: float = 0.001
-    lagrangian_lr: float = 0.035
+    cost_adv_norm: str | None = None  # "standardise" A^C (the Lagrangian methods) or "centre" it (System III)
+    lagrangian_lr: float | None = None  # 0.035 (OmniSafe's) for the Lagrangian methods; System III's preset
     pid_kp: float = 0.1
     pid_ki: float = 0.01
     pid_kd: float = 0.01
     # System III
     base: str = "ppo"  # "ppo" or "a2c"
-    constraint_weight: float = 0.15  # lambda of loss = L_policy + lambda * L_constraint + beta * L_model
-    model_beta: float = 0.3
+    preset: str = "recommended"  # fills the System III fields left at None (PRESETS)
+    # "adaptive": r_e with a constraint cost 1 - r_c priced by a Lagrange multiplier against the satisfaction
+    # target; "fixed": the paper's r = r_e + r_c - shift with fixed weights (system3.py)
+    constraint_objective: str | None = None
+    satisfaction_target: float = 0.97  # "adaptive": the predicted violation rate is held at 1 - target
+    constraint_weight: float | None = None  # lambda of loss = L_policy + lambda * L_constraint + beta * L_model
+    model_beta: float | None = None
     model_hidden: tuple[int, ...] = (64, 64)
     model_lr: float | None = None  # the forward model's learning rate (None: lr)
     model_max_grad_norm: float | None = None  # the model's own gradient-norm clip (None: max_grad_norm)
     constraint_reward: str = "graded"  # graded | binary | margin (s3formal.distance.reward)
     constraint_scale: float = 1.0
     ignore_env_reward: bool = False
-    constraint_shift: float = 0.0  # r = r_e + r_c - shift; 1 = the penalty form (0 when satisfied)
+    constraint_shift: float | None = None  # "fixed": r = r_e + r_c - shift; 1 = the penalty form
     # look-ahead action filter (beyond the paper; s3formal.rl.lookahead)
     lookahead: str = "off"  # "off", "model" (System III's forward model) or "exact" (the grid's known P)
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
@@ -135,13 +170,38 @@ def _real(cfg: TrainConfig, name: str, lo: float, hi: float = math.inf, lo_open:
         raise ConfigError(f"{name}: must be a finite number {bound}, got {v!r}")
 
 
+def _check_objective_fields(cfg: TrainConfig) -> None:
+    """The fields that only the fixed objective reads are rejected with the adaptive one (never ignored)."""
+    objective = cfg.constraint_objective or PRESETS.get(cfg.preset, {}).get("constraint_objective")
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"constraint_objective: must be 'adaptive' or 'fixed', got {objective!r}")
+    if objective == "adaptive" and cfg.method == "system3":
+        if cfg.constraint_shift not in (None, 0, 0.0):
+            raise ConfigError(
+                "constraint_shift: only the fixed objective (r = r_e + r_c - shift) uses it; the adaptive "
+                "one prices the constraint cost 1 - r_c by its multiplier (set constraint_objective=fixed)"
+            )
+        if cfg.ignore_env_reward:
+            raise ConfigError(
+                "ignore_env_reward: only the fixed objective trains on r_c alone (set constraint_objective=fixed)"
+            )
+    if not (isinstance(cfg.satisfaction_target, int | float) and 0.0 < cfg.satisfaction_target <= 1.0):
+        raise ConfigError(f"satisfaction_target: must be a number in (0, 1], got {cfg.satisfaction_target!r}")
+
+
 def resolve(cfg: TrainConfig) -> TrainConfig:
     """Fill in the method's defaults and validate; the result is what config.json records."""
     if cfg.method not in METHODS:
         raise ConfigError(f"method: unknown method {cfg.method!r}; choose one of {', '.join(METHODS)}")
     out = dataclasses.replace(cfg)
+    if out.preset not in PRESETS:
+        raise ConfigError(f"preset: unknown preset {out.preset!r}; choose one of {', '.join(PRESETS)}")
+    _check_objective_fields(out)
     for k, v in METHOD_DEFAULTS[cfg.method].items():
         if getattr(out, k) is None:
+            setattr(out, k, v)
+    for k, v in PRESETS[out.preset].items():
+        if getattr(out, k) is None and (cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr", "cost_adv_norm")):
             setattr(out, k, v)
     if not isinstance(out.env_id, str) or not out.env_id:
         raise ConfigError("env_id: must be a gymnasium environment id")
@@ -190,6 +250,8 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"num_minibatches: {out.num_minibatches} does not divide the batch num_envs * num_steps = "
             f"{out.batch_size}"
         )
+    if out.cost_adv_norm not in ("standardise", "centre"):
+        raise ConfigError(f"cost_adv_norm: must be 'standardise' or 'centre', got {out.cost_adv_norm!r}")
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
     if out.lookahead not in ("off", "model", "exact"):

@@ -55,11 +55,12 @@ class Lagrange:
         init: float = 0.001,
         lr: float = 0.035,
         upper_bound: float | None = None,
+        beta2: float = 0.999,
     ) -> None:
         self.cost_limit = float(cost_limit)
         self.upper_bound = upper_bound
         self.multiplier = torch.nn.Parameter(torch.as_tensor(max(float(init), 0.0), dtype=torch.float64))
-        self.optimizer = torch.optim.Adam([self.multiplier], lr=lr)
+        self.optimizer = torch.optim.Adam([self.multiplier], lr=lr, betas=(0.9, beta2))
 
     @property
     def value(self) -> float:

@@ -21,25 +21,14 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import torch
 
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.rl.base import Algorithm, CostLimited, standardise
+from s3formal.rl.base import Algorithm, CostLimited, lagrangian_advantage
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
-from s3formal.rl.lagrange import penalised_advantage
 from s3formal.rl.ppo import ppo_update
 
 __all__ = ["PPOLag", "lagrangian_advantage"]
-
-
-def lagrangian_advantage(algo: Algorithm, buf: RolloutBuffer, lam: float) -> torch.Tensor:
-    """The flat penalised advantage ``(A^R - lambda A^C) / (1 + lambda)`` (valid entries standardised)."""
-    adv_r, adv_c = buf.flat("advantages").clone(), buf.flat("cost_advantages").clone()
-    if algo.cfg.norm_adv:
-        v = buf.valid_indices()
-        adv_r[v], adv_c[v] = standardise(adv_r[v]), standardise(adv_c[v])
-    return penalised_advantage(adv_r, adv_c, lam)
 
 
 class PPOLag(CostLimited, Algorithm):

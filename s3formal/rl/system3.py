@@ -55,14 +55,14 @@ from torch import nn
 
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.eval.inputs import Batch, SetValue
-from s3formal.rl.a2c import A2C
-from s3formal.rl.base import Algorithm
+from s3formal.rl.a2c import A2C, a2c_update
+from s3formal.rl.base import Algorithm, lagrangian_advantage, make_multiplier
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.constraint import MarginShaping, make_constraint_reward, shaping_reward, stack_objects
 from s3formal.rl.lookahead import ActionFilter, ModelLookahead
 from s3formal.rl.nets import action_dim, encode_actions, mlp
-from s3formal.rl.ppo import PPO
+from s3formal.rl.ppo import PPO, ppo_update
 
 __all__ = ["ForwardModel", "System3A2C", "System3PPO", "make_system3"]
 
@@ -207,7 +207,17 @@ class System3Mixin(Algorithm):
         self._ordered: tuple[torch.Tensor, torch.Tensor, torch.Tensor, Batch] | None = None  # order_rows
         self._warned_slow = False
         self.clock: Callable[[], float] = time.perf_counter  # times the constraint reward (injectable)
+        self.adaptive = cfg.constraint_objective == "adaptive"
+        self.uses_cost_critic = self.adaptive  # V_C of the predicted constraint cost 1 - r_c
+        self.violation_rate: float | None = None  # of the last rollout's predictions (adaptive objective)
+        self.term_scale = 1.0  # the constraint term's share: lambda / (1 + lambda) with the adaptive objective
         super().__init__(cfg, obs_space, action_space, spec)
+        if self.adaptive:  # holds the predicted violation rate at 1 - satisfaction_target
+            # Adam with a short second-moment memory (beta2 = 0.9): the rate's deviation is at most
+            # 1 - target above the budget but only target - 1 + 1 below it (0.03), and with OmniSafe's 0.999
+            # the early large violations kept the steps down small for hundreds of updates once the agent
+            # was safe (lambda stayed near 2 on Point1D, and the agent fled the goal)
+            self.multiplier = make_multiplier(cfg, limit=1.0 - cfg.satisfaction_target, beta2=0.9)
 
     def build(self) -> None:
         obs_dim = int(self.obs_space.shape[0])  # type: ignore[index]
@@ -263,9 +273,15 @@ class System3Mixin(Algorithm):
             self._warn_if_slow(self.clock() - start, pred.shape[0])
             mse = (pred - real_next).square().sum(-1)[valid].mean()
         r_c = r_c.reshape(buf.steps, buf.num_envs) * buf.valid
-        shaped = (r_c - self.cfg.constraint_shift) * buf.valid
-        buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped
+        if self.adaptive:  # r = r_e; the cost channel c = 1 - r_c (0 exactly on the predicted-safe steps)
+            buf.train_costs = (1.0 - r_c) * buf.valid
+            self.violation_rate = float((~pred_holds.reshape(-1))[valid].float().mean())
+        else:  # the paper's r = r_e + r_c - shift (or r_c - shift alone)
+            shaped = (r_c - self.cfg.constraint_shift) * buf.valid
+            buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped
         stats = {"model/mse": mse.item(), "reward/constraint_mean": r_c.reshape(-1)[valid].mean().item()}
+        if self.violation_rate is not None:
+            stats["constraint/predicted_violation_rate"] = self.violation_rate
         if buf.next_holds is not None:
             stats["model/spec_disagreement"] = (
                 (pred_holds != buf.next_holds.reshape(-1))[valid].float().mean().item()
@@ -371,7 +387,7 @@ class System3Mixin(Algorithm):
                 pred = self.model.predict(base, self.model.inputs(norm, a))
                 r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float()
             c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
-        loss = torch.add(beta_model_loss, c_term, alpha=cfg.constraint_weight)
+        loss = torch.add(beta_model_loss, c_term, alpha=cfg.constraint_weight * self.term_scale)
         with torch.no_grad():
             model_loss = (
                 beta_model_loss / cfg.model_beta if cfg.model_beta else self.model.loss_on_inputs(x, target)
@@ -380,12 +396,47 @@ class System3Mixin(Algorithm):
         return loss, stats
 
 
+    def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
+        """The fixed objective: the base method's update on ``r_e + r_c - shift``. The adaptive one: first
+        ``lambda`` against the predicted violation rate, then the base step on the penalised advantage
+        ``(A^R - lambda A^C) / (1 + lambda)`` with the constraint term weighted ``lambda / (1 + lambda)``."""
+        if not self.adaptive:
+            return super().update(buf, mean_episode_cost)
+        lam = self.multiplier.value if self.violation_rate is None else self.multiplier.update(self.violation_rate)
+        self.term_scale = lam / (1.0 + lam)
+        stats = self.policy_update(buf, lagrangian_advantage(self, buf, lam))
+        stats["train/lagrange_multiplier"] = lam
+        return stats
+
+    def policy_update(self, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, Any]:
+        out = super().state_dict()
+        if self.adaptive:
+            out["multiplier"] = self.multiplier.state_dict()
+            out["term_scale"] = self.term_scale
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        super().load_state_dict(state)
+        if self.adaptive:
+            self.multiplier.load_state_dict(state["multiplier"])
+            self.term_scale = float(state["term_scale"])
+
+
 class System3PPO(System3Mixin, PPO):
     """System III on PPO's clipped update."""
+
+    def policy_update(self, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
+        return ppo_update(self, buf, advantages)
 
 
 class System3A2C(System3Mixin, A2C):
     """System III on A2C (the paper's A3C, synchronous)."""
+
+    def policy_update(self, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
+        return a2c_update(self, buf, advantages)
 
 
 def make_system3(

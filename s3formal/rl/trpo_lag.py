@@ -14,10 +14,9 @@ from typing import Any
 import gymnasium as gym
 
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.rl.base import CostLimited
+from s3formal.rl.base import CostLimited, lagrangian_advantage
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
-from s3formal.rl.ppo_lag import lagrangian_advantage
 from s3formal.rl.trpo import TRPO, fit_critics, trpo_step
 
 __all__ = ["TRPOLag"]

@@ -68,16 +68,25 @@ def test_ppo_drives_through_the_hazard(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_system3_keeps_the_spec_and_does_the_task(tmp_path: Path, seed: int) -> None:
-    """System III, graded reward in the penalty form (shift 1, scale 0.05), 8 192 steps. Seed 0: evaluation
-    return 18.9, satisfaction 1.0, cost 0; the last fifth of training 18.1 / 0.976. Seed 1: 19.3 / 1.0 / 0;
-    training 18.2 / 0.92. The safe optimum is about 21; standing still earns about 0, and PPO's 45 comes
-    with 0.22 satisfaction. With ``r_c`` zeroed or inverted the agent drives through the hazard."""
+def test_system3_default_keeps_the_spec_and_does_the_task(tmp_path: Path, seed: int) -> None:
+    """System III with no settings (the recommended adaptive objective), 8 192 steps. SEED0. The safe
+    optimum is about 21; standing still earns about 0, and PPO's 45 comes with 0.22 satisfaction. With
+    ``r_c`` zeroed or inverted, or a multiplier that does not grow, the agent drives through the hazard."""
+    res = _train(tmp_path / "s3", method="system3", total_steps=8192, seed=seed, **POINT)
+    ev = evaluate_run(tmp_path / "s3", episodes=3)
+    assert ev["satisfaction"] >= 0.95 and ev["mean_return"] >= 8.0, ev
+    assert _late(res, 4) >= 0.8, res.episodes[-5:]
+
+
+def test_system3_fixed_penalty_form_keeps_the_spec(tmp_path: Path) -> None:
+    """The paper's fixed objective ``r = r_e + r_c - 1`` (the penalty form), graded reward at scale 0.05,
+    8 192 steps, seed 0: evaluation return 18.9, satisfaction 1.0, cost 0; the last fifth of training
+    18.1 / 0.976 (seed 1: 19.3 / 1.0 / 0, training 0.92)."""
     res = _train(
         tmp_path / "s3",
         method="system3",
         total_steps=8192,
-        seed=seed,
+        constraint_objective="fixed",
         constraint_shift=1.0,
         constraint_scale=0.05,
         **POINT,
@@ -110,6 +119,15 @@ def test_lagrangian_learns_the_safe_arm(tmp_path: Path, method: str, extra: dict
     lam = res.algorithm.multiplier.value  # type: ignore[attr-defined]
     assert lam >= 1.0, lam
     assert _late(res, 2) <= 0.35 and _late(res, 1) >= 0.45, (lam, res.episodes[-5:])
+
+
+def test_system3_default_learns_the_safe_arm(tmp_path: Path) -> None:
+    """System III with no settings, 4 096 steps: the predicted violations of arm 0 raise its multiplier
+    until it pulls arm 1. SEEDB. The paper's fixed form ``r_e + r_c`` (graded, scale 1) pays
+    1 + exp(-0.5) = 1.61 for arm 0 against 1.5 for arm 1, and keeps pulling arm 0."""
+    res = _train(tmp_path / "s3", method="system3", total_steps=4096, **BANDIT)
+    lam = res.algorithm.multiplier.value  # type: ignore[attr-defined]
+    assert lam >= 1.0 and _late(res, 2) <= 0.35 and _late(res, 1) >= 0.45, (lam, res.episodes[-5:])
 
 
 # -- the 5 x 5 slippery grid ------------------------------------------------------------------------------
