@@ -18,9 +18,9 @@ Coordinates: ``x`` is the column (0 at the left), ``y`` the row counted **from t
 bottom row), so the last line of the map is ``y = 0`` and the action "up" increases ``y``.
 
 Where layouts are found: a bare name such as ``"bridge"`` is looked up as ``<envs dir>/grid/<name>.toml``,
-where ``<envs dir>`` is the environment variable ``S3FORMAL_ENVS_DIR`` if it is set and otherwise the
-repository's ``envs/`` folder next to the ``s3formal`` package. A string containing a path separator or
-ending in ``.toml`` (or a :class:`pathlib.Path`) is read as a file path.
+where ``<envs dir>`` is the environment variable ``S3FORMAL_ENVS_DIR`` if it is set and otherwise the data
+shipped with the package (the repository's ``envs/`` folder; see :mod:`s3formal.envs.data`). A string
+containing a path separator or ending in ``.toml`` (or a :class:`pathlib.Path`) is read as a file path.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from s3formal.envs.data import ENVS_DIR_VARIABLE, envs_dir
 from s3formal.errors import ConfigError
 
 __all__ = [
@@ -44,8 +45,6 @@ __all__ = [
     "load_layout",
     "parse_layout",
 ]
-
-ENVS_DIR_VARIABLE = "S3FORMAL_ENVS_DIR"
 
 FREE, UNSAFE, START, TARGET = ".", "#", "S", "T"
 _LEGEND = {FREE: "free", UNSAFE: "unsafe", START: "start", TARGET: "target"}
@@ -99,15 +98,6 @@ class GridLayout:
         """The character map, top row first (the inverse of :func:`parse_layout`)."""
         rows = ["".join(self.char_at(x, y) for x in range(self.width)) for y in reversed(range(self.height))]
         return "\n".join(rows)
-
-
-def envs_dir() -> Path:
-    """The data directory: ``$S3FORMAL_ENVS_DIR`` if set, else the repository's ``envs/`` folder."""
-    override = os.environ.get(ENVS_DIR_VARIABLE)
-    if override:
-        return Path(override).expanduser()
-    # s3formal/envs/classic/layout.py -> parents[3] is the repository root.
-    return Path(__file__).resolve().parents[3] / "envs"
 
 
 def layout_path(name_or_path: str | os.PathLike[str]) -> Path:

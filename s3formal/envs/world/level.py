@@ -1,10 +1,11 @@
 """World levels as data: TOML files read with :mod:`tomllib` and checked field by field.
 
 A bare level name such as ``"goal1"`` is looked up as ``<envs dir>/world/<name>.toml``, where ``<envs dir>``
-is the environment variable ``S3FORMAL_ENVS_DIR`` if it is set and otherwise the repository's ``envs/``
-folder next to the ``s3formal`` package. A string containing a path separator or ending in ``.toml`` (or a
-:class:`pathlib.Path`) is read as a file path. The format is documented field by field in
-``docs/env-worlds.md``; every mistake raises :class:`LevelError` naming the file and the field.
+is the environment variable ``S3FORMAL_ENVS_DIR`` if it is set and otherwise the data shipped with the
+package (the repository's ``envs/`` folder; see :mod:`s3formal.envs.data`). A string containing a path
+separator or ending in ``.toml`` (or a :class:`pathlib.Path`) is read as a file path. The format is
+documented field by field in ``docs/env-worlds.md``; every mistake raises :class:`LevelError` naming the
+file and the field.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from s3formal.envs.data import ENVS_DIR_VARIABLE, envs_dir
 from s3formal.envs.world.robots import ROBOT_PARAMS
 from s3formal.envs.world.schema import Area, LevelError, Point2, Reader, area, show
 
@@ -36,7 +38,6 @@ __all__ = [
     "load_level",
 ]
 
-ENVS_DIR_VARIABLE = "S3FORMAL_ENVS_DIR"
 TASKS = ("goal", "button", "push")
 CONFIGS = ("static", "static_moving")
 #: Object sets in placement order (gremlins last, so that the two configs share every other position).
@@ -161,14 +162,6 @@ class Level:
     def active(self, config: str) -> dict[str, ObjectSpec]:
         """The object sets present in a constraint configuration (``"static"`` or ``"static_moving"``)."""
         return {k: o for k, o in self.objects.items() if config in o.configs and o.count > 0}
-
-
-def envs_dir() -> Path:
-    """``$S3FORMAL_ENVS_DIR`` if set, else the repository's ``envs/`` folder."""
-    env = os.environ.get(ENVS_DIR_VARIABLE)
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[3] / "envs"
 
 
 def level_path(level: str | Path) -> Path:
