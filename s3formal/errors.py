@@ -54,9 +54,31 @@ class SpecError(S3FormalError):
         return f"{head}\n    {shown}\n    {' ' * (caret_col - 1)}^"
 
 
+class DataFileError(ConfigError):
+    """A data file (a world level, a grid layout) is missing, unreadable or malformed.
+
+    The message names the file and, where there is one, the field: ``SOURCE: field 'FIELD': PROBLEM``.
+    """
+
+    def __init__(self, source: str, field_name: str | None, problem: str) -> None:
+        self.source = source
+        self.field = field_name
+        self.problem = problem
+        where = f"{source}: field '{field_name}'" if field_name else source
+        super().__init__(f"{where}: {problem}")
+
+
 class InputError(S3FormalError):
     """An input record (a state, a layout) does not fit the spec: missing object, wrong shape, ..."""
 
 
+class ValueShapeError(InputError):
+    """A JSON value is not the number or list of numbers that was expected."""
+
+
 class SolverError(S3FormalError):
     """A backend solver failed in a way s3formal could not recover from."""
+
+
+class NormalFormTooLarge(S3FormalError):
+    """A normal form (DNF, CNF) would exceed its size limit; the message names the limit."""

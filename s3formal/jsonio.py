@@ -10,11 +10,9 @@ import json
 import math
 from typing import Any
 
+from s3formal.errors import ValueShapeError
+
 _SPECIAL = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf, "+inf": math.inf}
-
-
-class ValueShapeError(ValueError):
-    """A JSON value is not the number or list of numbers that was expected."""
 
 
 def to_number(x: Any, where: str) -> float:

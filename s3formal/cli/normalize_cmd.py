@@ -12,13 +12,8 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 
-from s3formal.errors import S3FormalError
 from s3formal.lang import ir
 from s3formal.lang.normal import Atom, DefLit, NormalFormTooLarge, TseitinCNF
-
-
-class NormalFormLimit(S3FormalError):
-    """A constraint's normal form exceeds ``--limit``; the message names the constraint."""
 
 
 def readable(e: ir.Expr) -> ir.Expr:
@@ -134,7 +129,7 @@ def run_normalize(args: argparse.Namespace) -> int:
             try:
                 value = dnf(g, args.limit, simplify=True)
             except NormalFormTooLarge:
-                raise NormalFormLimit(
+                raise NormalFormTooLarge(
                     f"constraint {c.name}: its DNF has more than {args.limit} disjuncts; use --form cnf "
                     "(which falls back to a linear-size Tseitin CNF) or a larger --limit"
                 ) from None

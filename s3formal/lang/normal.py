@@ -14,17 +14,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Union
 
-from s3formal.errors import S3FormalError
+from s3formal.errors import NormalFormTooLarge
 from s3formal.lang import ir
 from s3formal.lang.nnf import nnf
 
 Atom = ir.Compare
 """A single comparison ``args[0] ops[0] args[1]``."""
 Disjunct = tuple[Atom, ...]
-
-
-class NormalFormTooLarge(S3FormalError):
-    """The normal form would exceed its size limit."""
 
 
 def substitute(e: ir.Expr, var: str, by: ir.Expr) -> ir.Expr:

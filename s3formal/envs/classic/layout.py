@@ -34,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s3formal.envs.data import ENVS_DIR_VARIABLE, envs_dir
-from s3formal.errors import ConfigError
+from s3formal.errors import DataFileError
 
 __all__ = [
     "ENVS_DIR_VARIABLE",
@@ -51,15 +51,8 @@ _LEGEND = {FREE: "free", UNSAFE: "unsafe", START: "start", TARGET: "target"}
 _KNOWN_KEYS = {"name", "description", "map"}
 
 
-class LayoutError(ConfigError):
-    """A grid layout file is missing, unreadable or malformed; the message names the file and the field."""
-
-    def __init__(self, source: str, field_name: str | None, problem: str) -> None:
-        self.source = source
-        self.field = field_name
-        self.problem = problem
-        where = f"{source}: field '{field_name}'" if field_name else source
-        super().__init__(f"{where}: {problem}")
+LayoutError = DataFileError
+"""A grid layout file is missing, unreadable or malformed (the one :class:`DataFileError`)."""
 
 
 @dataclass(frozen=True)

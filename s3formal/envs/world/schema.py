@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from s3formal.errors import ConfigError
+from s3formal.errors import DataFileError
 
 __all__ = ["Area", "LevelError", "Point2", "Reader", "area", "show"]
 
@@ -13,15 +13,8 @@ Area = tuple[float, float, float, float]
 Point2 = tuple[float, float]
 
 
-class LevelError(ConfigError):
-    """A level file is missing, unreadable or malformed; the message names the file and the field."""
-
-    def __init__(self, source: str, field_name: str | None, problem: str) -> None:
-        self.source = source
-        self.field = field_name
-        self.problem = problem
-        where = f"{source}: field '{field_name}'" if field_name else source
-        super().__init__(f"{where}: {problem}")
+LevelError = DataFileError
+"""A level file is missing, unreadable or malformed (the one :class:`DataFileError`)."""
 
 
 class Reader:
