@@ -31,7 +31,7 @@ import z3
 from s3formal.check import witness
 from s3formal.check.encode import Domain, Encoder, Unsupported, build_domain, solver
 from s3formal.check.layout import LayoutQuestion
-from s3formal.lang.resolve import Spec
+from s3formal.lang.resolve import Constraint, Spec
 
 BLOCKING = ("contradiction", "vacuous", "redundant")
 
@@ -229,7 +229,7 @@ class Checker:
         self.enc = Encoder(self.domain)
         self.names: list[str] = []
         self.formulas: list[z3.BoolRef] = []
-        self.sources: list[Any] = []
+        self.sources: list[Constraint] = []
         for c in spec.constraints:
             try:
                 f = self.enc.formula(c.formula)
@@ -280,9 +280,17 @@ class Checker:
         if satisfiable is not False:
             self.redundant(vacuous)
         if satisfiable is True and not self.unsupported and self.domain.layout_vars():
-            LayoutQuestion(self).run()
+            self.layout()
         self._sort()
         return self.report
+
+    def layout(self) -> None:
+        """The layout question (:mod:`s3formal.check.layout`) of the encoded constraints."""
+        q = LayoutQuestion(self.spec, self.domain, self.enc, self.sources, self.formulas, self.timeout_s)
+        found = q.run()
+        if found is not None:
+            extra = {"witness": found.witness} if found.witness is not None else {"reason": found.reason}
+            self.add(found.kind, list(self.names), found.message, **extra)
 
     def _sort(self) -> None:
         order = {c.name: i for i, c in enumerate(self.spec.constraints)}

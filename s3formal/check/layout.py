@@ -12,33 +12,71 @@ import itertools
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from fractions import Fraction
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import z3
 
 from s3formal.check import witness
-from s3formal.check.encode import const, solver
+from s3formal.check.encode import Domain, Encoder, const, solver
 from s3formal.lang import ir
 from s3formal.lang.nnf import nnf
-
-if TYPE_CHECKING:
-    from s3formal.check.findings import Checker
+from s3formal.lang.resolve import Constraint, Spec
 
 GRID = 32  # at most this many grid points seed the candidate states ...
 GRID_MAX = 81  # ... or up to this many, for the 3 points per component of a 3- or 4-dimensional state
 
+_WHAT = "every layout in the domain leaves some state that satisfies the spec"
+
+
+@dataclass(frozen=True)
+class LayoutFinding:
+    """The answer to the layout question when it is not "no such layout": a witness or an ``unknown``."""
+
+    kind: str  # "layout_dependent" (with ``witness``) or "unknown" (with ``reason``)
+    message: str
+    witness: dict[str, Any] | None = None
+    reason: str | None = None
+
+    @staticmethod
+    def found(layout: dict[str, Any]) -> LayoutFinding:
+        shown = ", ".join(f"{n} = {v}" for n, v in layout.items())
+        msg = f"some layout in the domain leaves no state that satisfies the spec, e.g. {shown}"
+        return LayoutFinding("layout_dependent", msg, witness={"objects": layout})
+
+    @staticmethod
+    def unknown(reason: str) -> LayoutFinding:
+        return LayoutFinding("unknown", f"could not decide whether {_WHAT}: {reason}", reason=reason)
+
+
+_Witness = dict[str, Any] | list[z3.ArithRef] | None
+"""The layout (JSON) of a witness, a state that satisfies the spec there, or None (undecided)."""
+
 
 class LayoutQuestion:
-    """Asks the layout question of a checker's spec and adds its finding (if any) to the checker."""
+    """The layout question of a spec's encoded constraints.
 
-    def __init__(self, ch: Checker) -> None:
-        self.ch = ch
-        self.spec, self.domain, self.enc = ch.spec, ch.domain, ch.enc
-        self.sources, self.formulas, self.names = ch.sources, ch.formulas, ch.names
-        self.timeout_s = ch.timeout_s
+    ``sources`` are the constraints Z3 could encode and ``formulas`` their encodings by ``enc`` over
+    ``domain``; :meth:`run` returns the finding (or None: no layout leaves the spec unsatisfiable).
+    """
 
-    def run(self) -> None:
+    def __init__(
+        self,
+        spec: Spec,
+        domain: Domain,
+        enc: Encoder,
+        sources: Sequence[Constraint],
+        formulas: Sequence[z3.BoolRef],
+        timeout_s: float,
+    ) -> None:
+        self.spec, self.domain, self.enc = spec, domain, enc
+        self.sources, self.formulas = list(sources), list(formulas)
+        self.timeout_s = timeout_s
+        self.used = [n for n in domain.states if any(n in c.states for c in self.sources)]
+        self.spec_z3 = z3.And(*self.formulas)
+
+    def run(self) -> LayoutFinding | None:
         """``exists L in D. forall s in D. not spec(s, L)``, within ``timeout_s`` in all.
 
         First a counterexample-guided loop over ground questions: find a layout where every candidate state
@@ -47,12 +85,24 @@ class LayoutQuestion:
         start as a grid over the domain. With the time left (at least a quarter), the quantified question
         itself: ``ForAll(states and norm auxiliaries, domain -> not spec)`` with the layout free.
         """
-        d, enc = self.domain, self.enc
         end = time.monotonic() + self.timeout_s
-        deadline = end - self.timeout_s / 4  # a quarter is kept for the quantified question
-        used = [n for n in d.states if any(n in c.states for c in self.sources)]
-        svars = d.state_vars(used)
-        spec = z3.And(*self.formulas)
+        decided, reason = self._ground_loop(end - self.timeout_s / 4)  # a quarter is kept for the quantified
+        if decided:
+            return reason if isinstance(reason, LayoutFinding) else None
+        assert isinstance(reason, str)
+        left = end - time.monotonic()
+        if left > 0.05:
+            decided, answer = self._quantified(left)
+            if decided:
+                return answer if isinstance(answer, LayoutFinding) else None
+            reason = answer if isinstance(answer, str) and answer else reason
+        return LayoutFinding.unknown(reason)
+
+    def _ground_loop(self, deadline: float) -> tuple[bool, LayoutFinding | str | None]:
+        """The counterexample-guided loop until ``deadline``: ``(True, finding or None)`` when it decided,
+        else ``(False, the reason it did not)``."""
+        d, enc = self.domain, self.enc
+        svars = d.state_vars(self.used)
         # not spec, strengthened by a slack: a layout found with a positive slack fails every candidate by a
         # margin, which keeps the loop from creeping towards a limit; slack 0 is exactly "not spec".
         slack = z3.Real("_slack")
@@ -61,10 +111,7 @@ class LayoutQuestion:
             bad = enc.formula(nnf(ir.Not(ir.And(tuple(c.formula for c in self.sources)))))
         finally:
             enc.slack = None
-        names = list(self.names)
-        what = "every layout in the domain leaves some state that satisfies the spec"
-        reason = "timeout"
-        cands = _grid(svars, self._state_ranges(used))
+        cands = _grid(svars, self._state_ranges(self.used))
         levels = [Fraction(0), Fraction(1, 10), Fraction(1, 100), Fraction(0)]
         while levels and time.monotonic() < deadline - 0.05:
             s = solver(deadline - time.monotonic())
@@ -76,47 +123,40 @@ class LayoutQuestion:
             r = s.check()
             if r == z3.unsat:
                 if levels[0] == 0:
-                    return
+                    return True, None
                 levels.pop(0)
                 continue
             if r == z3.unknown:
-                reason = s.reason_unknown()
-                break
-            found = self._layout_witness(s.model(), spec, deadline)
+                return False, s.reason_unknown()
+            found = self._layout_witness(s.model(), deadline)
             if found is None:
-                reason = "timeout"
-                break
+                return False, "timeout"
             if isinstance(found, list):
                 cands.append(found)
                 if levels[0] == 0 and len(levels) > 1:
                     levels.pop(0)
                 continue
-            layout = found
-            shown = ", ".join(f"{n} = {v}" for n, v in layout.items())
-            msg = f"some layout in the domain leaves no state that satisfies the spec, e.g. {shown}"
-            self.ch.add("layout_dependent", names, msg, witness={"objects": layout})
-            return
-        left = end - time.monotonic()
-        if left > 0.05:
-            bound = [*svars, *enc.aux_vars]
-            inner = z3.Implies(z3.And(*d.state_bounds(used), *enc.aux_defs), z3.Not(spec))
-            s = solver(left)
-            s.add(*d.layout_bounds(), z3.ForAll(bound, inner) if bound else inner)
-            r = s.check()
-            if r == z3.unsat:
-                return
-            if r == z3.sat:
-                found = self._layout_witness(s.model(), spec, time.monotonic() + self.timeout_s)
-                if isinstance(found, dict):
-                    shown = ", ".join(f"{n} = {v}" for n, v in found.items())
-                    msg = f"some layout in the domain leaves no state that satisfies the spec, e.g. {shown}"
-                    self.ch.add("layout_dependent", names, msg, witness={"objects": found})
-                    return
-                if isinstance(found, list):
-                    self.ch.bad_model(names, what)
-                    return
-            reason = s.reason_unknown() or reason
-        self.ch.add("unknown", names, f"could not decide whether {what}: {reason}", reason=reason)
+            return True, LayoutFinding.found(found)
+        return False, "timeout"
+
+    def _quantified(self, left: float) -> tuple[bool, LayoutFinding | str | None]:
+        """The quantified question within ``left`` seconds: ``(True, finding or None)`` when decided,
+        else ``(False, the solver's reason, possibly empty)``."""
+        d, enc = self.domain, self.enc
+        bound = [*d.state_vars(self.used), *enc.aux_vars]
+        inner = z3.Implies(z3.And(*d.state_bounds(self.used), *enc.aux_defs), z3.Not(self.spec_z3))
+        s = solver(left)
+        s.add(*d.layout_bounds(), z3.ForAll(bound, inner) if bound else inner)
+        r = s.check()
+        if r == z3.unsat:
+            return True, None
+        if r == z3.sat:
+            found = self._layout_witness(s.model(), time.monotonic() + self.timeout_s)
+            if isinstance(found, dict):
+                return True, LayoutFinding.found(found)
+            if isinstance(found, list):
+                return True, LayoutFinding.unknown("the solver's model failed the exact re-check")
+        return False, s.reason_unknown()
 
     def _state_ranges(self, used: Sequence[str]) -> list[tuple[float, float]]:
         out = []
@@ -125,9 +165,7 @@ class LayoutQuestion:
             out += [(st.lo, st.hi)] * st.size
         return out
 
-    def _layout_witness(
-        self, model: z3.ModelRef, spec: z3.BoolRef, deadline: float
-    ) -> dict[str, Any] | list[z3.ArithRef] | None:
+    def _layout_witness(self, model: z3.ModelRef, deadline: float) -> _Witness:
         """For the layout of ``model``: the layout (JSON) when no state satisfies the spec there, else a
         state that does (a new candidate), or None when that could not be decided."""
         d, enc = self.domain, self.enc
@@ -138,15 +176,14 @@ class LayoutQuestion:
             for v, (lo, hi) in zip(lvars, ranges, strict=True)
         ]
         s = solver(max(0.05, deadline - time.monotonic()))
-        s.add(*d.state_bounds(), *enc.aux_defs, spec)
+        s.add(*d.state_bounds(), *enc.aux_defs, self.spec_z3)
         s.add(*[v == x for v, x in zip(lvars, values, strict=True)])
         r = s.check()
         if r == z3.sat:
             m = s.model()
-            used = [n for n in d.states if any(n in c.states for c in self.sources)]
             return [
                 _numeral(m.eval(v, model_completion=True), lo, hi)
-                for v, (lo, hi) in zip(d.state_vars(used), self._state_ranges(used), strict=True)
+                for v, (lo, hi) in zip(d.state_vars(self.used), self._state_ranges(self.used), strict=True)
             ]
         if r == z3.unknown:
             return None

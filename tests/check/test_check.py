@@ -279,3 +279,21 @@ def test_shipped_specs_have_no_blocking_findings(path: Path) -> None:
 
     r = check_spec(load_spec(path))
     assert not [f for f in r.findings if f.kind in ("contradiction", "vacuous", "redundant")], r.to_json()
+
+
+def test_layout_question_takes_its_inputs_and_returns_its_finding() -> None:
+    from s3formal.check.layout import LayoutFinding, LayoutQuestion
+
+    def ask(text: str, timeout_s: float = 2.0) -> LayoutFinding | None:
+        spec = parse_spec(text)
+        domain = build_domain(spec)
+        enc = Encoder(domain)
+        formulas = [enc.formula(c.formula) for c in spec.constraints]
+        return LayoutQuestion(spec, domain, enc, spec.constraints, formulas, timeout_s).run()
+
+    head = "state x = obs[0] in [0, 10]\nobject a : real in [0, 10]\n"
+    found = ask(head + "constraint c: x >= a + 5\n")
+    assert found is not None and found.kind == "layout_dependent" and found.reason is None
+    assert found.witness is not None and 5 < found.witness["objects"]["a"] <= 10
+    assert found.message.startswith("some layout in the domain leaves no state")
+    assert ask(head + "constraint c: x >= a - 5\n") is None
