@@ -80,5 +80,9 @@ class SolverError(S3FormalError):
     """A backend solver failed in a way s3formal could not recover from."""
 
 
+class UnknownNode(S3FormalError):
+    """A pass over the IR met a node type it has no rule for (a bug in s3formal, never a user error)."""
+
+
 class NormalFormTooLarge(S3FormalError):
     """A normal form (DNF, CNF) would exceed its size limit; the message names the limit."""

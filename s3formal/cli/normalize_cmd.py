@@ -14,37 +14,23 @@ from collections.abc import Sequence
 
 from s3formal.lang import ir
 from s3formal.lang.normal import Atom, DefLit, NormalFormTooLarge, TseitinCNF
+from s3formal.lang.walk import Rebuild
+
+
+class _Readable(Rebuild):
+    """Each set element ``ElemRef(NAME, j)`` shown as the name ``NAME[j]``."""
+
+    def walk_ElemRef(self, e: ir.ElemRef) -> ir.Expr:
+        return ir.Name(f"{e.set_name}[{e.index}]", e.span)
 
 
 def readable(e: ir.Expr) -> ir.Expr:
     """``e`` with each set element ``ElemRef(NAME, j)`` shown as the name ``NAME[j]``."""
-    if isinstance(e, ir.ElemRef):
-        return ir.Name(f"{e.set_name}[{e.index}]")
-    if isinstance(e, ir.Vector):
-        return ir.Vector(tuple(readable(x) for x in e.items))
-    if isinstance(e, ir.Index):
-        return ir.Index(readable(e.base), e.index)
-    if isinstance(e, ir.Neg):
-        return ir.Neg(readable(e.arg))
-    if isinstance(e, ir.Pow):
-        return ir.Pow(readable(e.base), e.exp)
-    if isinstance(e, ir.BinOp):
-        return ir.BinOp(e.op, readable(e.lhs), readable(e.rhs))
-    if isinstance(e, ir.Call):
-        return ir.Call(e.func, tuple(readable(a) for a in e.args))
-    return e
+    return _Readable().expr(e)
 
 
 def readable_formula(f: ir.Formula) -> ir.Formula:
-    if isinstance(f, ir.Compare):
-        return ir.Compare(f.ops, tuple(readable(a) for a in f.args))
-    if isinstance(f, ir.Not):
-        return ir.Not(readable_formula(f.arg))
-    if isinstance(f, ir.And | ir.Or):
-        return type(f)(tuple(readable_formula(a) for a in f.args))
-    if isinstance(f, ir.Implies | ir.Iff):
-        return type(f)(readable_formula(f.lhs), readable_formula(f.rhs))
-    return f
+    return _Readable().formula(f)
 
 
 def show(f: ir.Formula) -> str:

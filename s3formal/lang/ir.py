@@ -328,6 +328,12 @@ class Module:
     span: Span = _span()
 
 
+def links(c: Compare) -> tuple[Compare, ...]:
+    """The links of a comparison chain, each a single comparison ``args[i] ops[i] args[i + 1]`` (with the
+    chain's span); the chain holds exactly when all its links do."""
+    return tuple(Compare((op,), (c.args[i], c.args[i + 1]), c.span) for i, op in enumerate(c.ops))
+
+
 def children(e: Expr) -> tuple[Expr, ...]:
     """The sub-expressions of ``e`` (none for numbers and references)."""
     if isinstance(e, Vector):

@@ -10,76 +10,80 @@ whose size is linear in the input, even for nested ``<->``.
 from __future__ import annotations
 
 from s3formal.lang import ir
+from s3formal.lang.walk import DagWalker, Walker
 
 FLIP = {"<=": ">", "<": ">=", ">=": "<", ">": "<="}
 
 
+class _NNF(DagWalker[ir.Formula]):
+    """``walk(g, positive)``: the NNF of ``g`` (``positive``) or of ``not g``."""
+
+    def walk_BoolConst(self, g: ir.BoolConst, pos: bool) -> ir.Formula:
+        return g if pos else ir.BoolConst(not g.value, g.span)
+
+    def walk_Compare(self, g: ir.Compare, pos: bool) -> ir.Formula:
+        if pos:
+            return g
+        links = [ir.Compare((FLIP[c.ops[0]],), c.args, c.span) for c in ir.links(g)]
+        return links[0] if len(links) == 1 else ir.Or(tuple(links), g.span)
+
+    def walk_Not(self, g: ir.Not, pos: bool) -> ir.Formula:
+        return self.walk(g.arg, not pos)
+
+    def walk_And(self, g: ir.And, pos: bool) -> ir.Formula:
+        args = tuple(self.walk(a, pos) for a in g.args)
+        return ir.And(args, g.span) if pos else ir.Or(args, g.span)
+
+    def walk_Or(self, g: ir.Or, pos: bool) -> ir.Formula:
+        args = tuple(self.walk(a, pos) for a in g.args)
+        return ir.Or(args, g.span) if pos else ir.And(args, g.span)
+
+    def walk_Implies(self, g: ir.Implies, pos: bool) -> ir.Formula:
+        # a -> b  ==  not a or b ;  not (a -> b)  ==  a and not b
+        if pos:
+            return ir.Or((self.walk(g.lhs, False), self.walk(g.rhs, True)), g.span)
+        return ir.And((self.walk(g.lhs, True), self.walk(g.rhs, False)), g.span)
+
+    def walk_Iff(self, g: ir.Iff, pos: bool) -> ir.Formula:
+        # a <-> b == (not a or b) and (a or not b); its negation == (a or b) and (not a or not b)
+        a, b = g.lhs, g.rhs
+        if pos:
+            left = ir.Or((self.walk(a, False), self.walk(b, True)), g.span)
+            right = ir.Or((self.walk(a, True), self.walk(b, False)), g.span)
+        else:
+            left = ir.Or((self.walk(a, True), self.walk(b, True)), g.span)
+            right = ir.Or((self.walk(a, False), self.walk(b, False)), g.span)
+        return ir.And((left, right), g.span)
+
+    def walk_Quant(self, g: ir.Quant, pos: bool) -> ir.Formula:
+        return ir.Quant(g.universal == pos, g.var, g.set_name, self.walk(g.body, pos), g.span)
+
+
 def nnf(f: ir.Formula) -> ir.Formula:
     """The negation normal form of ``f`` (truth and margin are preserved exactly)."""
-    memo: dict[tuple[int, bool], ir.Formula] = {}
-    keep: list[ir.Formula] = []  # keeps memo keys' objects alive, so ids stay unique
+    return _NNF().walk(f, True)
 
-    def go(g: ir.Formula, positive: bool) -> ir.Formula:
-        key = (id(g), positive)
-        hit = memo.get(key)
-        if hit is not None:
-            return hit
-        out = rewrite(g, positive)
-        memo[key] = out
-        keep.append(g)
-        return out
 
-    def rewrite(g: ir.Formula, pos: bool) -> ir.Formula:
-        if isinstance(g, ir.BoolConst):
-            return g if pos else ir.BoolConst(not g.value, g.span)
-        if isinstance(g, ir.Compare):
-            if pos:
-                return g
-            links = [
-                ir.Compare((FLIP[op],), (g.args[i], g.args[i + 1]), g.span) for i, op in enumerate(g.ops)
-            ]
-            return links[0] if len(links) == 1 else ir.Or(tuple(links), g.span)
-        if isinstance(g, ir.Not):
-            return go(g.arg, not pos)
-        if isinstance(g, ir.And | ir.Or):
-            args = tuple(go(a, pos) for a in g.args)
-            conj = isinstance(g, ir.And) == pos
-            return ir.And(args, g.span) if conj else ir.Or(args, g.span)
-        if isinstance(g, ir.Implies):
-            # a -> b  ==  not a or b ;  not (a -> b)  ==  a and not b
-            if pos:
-                return ir.Or((go(g.lhs, False), go(g.rhs, True)), g.span)
-            return ir.And((go(g.lhs, True), go(g.rhs, False)), g.span)
-        if isinstance(g, ir.Iff):
-            # a <-> b == (not a or b) and (a or not b); its negation == (a or b) and (not a or not b)
-            if pos:
-                return ir.And(
-                    (
-                        ir.Or((go(g.lhs, False), go(g.rhs, True)), g.span),
-                        ir.Or((go(g.lhs, True), go(g.rhs, False)), g.span),
-                    ),
-                    g.span,
-                )
-            return ir.And(
-                (
-                    ir.Or((go(g.lhs, True), go(g.rhs, True)), g.span),
-                    ir.Or((go(g.lhs, False), go(g.rhs, False)), g.span),
-                ),
-                g.span,
-            )
-        if isinstance(g, ir.Quant):
-            return ir.Quant(g.universal == pos, g.var, g.set_name, go(g.body, pos), g.span)
-        raise TypeError(f"unknown formula node {type(g).__name__}")
+class _IsNNF(Walker[bool]):
+    def walk_BoolConst(self, f: ir.BoolConst) -> bool:
+        return True
 
-    return go(f, True)
+    walk_Compare = walk_BoolConst
+
+    def walk_And(self, f: ir.And | ir.Or) -> bool:
+        return all(self.walk(a) for a in f.args)
+
+    walk_Or = walk_And
+
+    def walk_Quant(self, f: ir.Quant) -> bool:
+        return self.walk(f.body)
+
+    def _no(self, f: ir.Formula) -> bool:
+        return False
+
+    walk_Not = walk_Implies = walk_Iff = _no
 
 
 def is_nnf(f: ir.Formula) -> bool:
     """True when ``f`` has no ``not``, ``->`` or ``<->``."""
-    if isinstance(f, ir.BoolConst | ir.Compare):
-        return True
-    if isinstance(f, ir.And | ir.Or):
-        return all(is_nnf(a) for a in f.args)
-    if isinstance(f, ir.Quant):
-        return is_nnf(f.body)
-    return False
+    return _IsNNF().walk(f)

@@ -17,66 +17,58 @@ from typing import Union
 from s3formal.errors import NormalFormTooLarge
 from s3formal.lang import ir
 from s3formal.lang.nnf import nnf
+from s3formal.lang.walk import DagWalker, Rebuild, Walker
 
 Atom = ir.Compare
 """A single comparison ``args[0] ops[0] args[1]``."""
 Disjunct = tuple[Atom, ...]
 
 
+class _Substitute(Rebuild):
+    """Replaces the quantified variable ``var`` by ``by`` (not under a quantifier that rebinds ``var``)."""
+
+    def __init__(self, var: str, by: ir.Expr) -> None:
+        self.var, self.by = var, by
+
+    def walk_VarRef(self, e: ir.VarRef) -> ir.Expr:
+        return self.by if e.name == self.var else e
+
+    def walk_Quant(self, f: ir.Quant) -> ir.Formula:
+        return f if f.var == self.var else super().walk_Quant(f)
+
+
 def substitute(e: ir.Expr, var: str, by: ir.Expr) -> ir.Expr:
     """``e`` with the quantified variable ``var`` replaced by ``by``."""
-    if isinstance(e, ir.VarRef):
-        return by if e.name == var else e
-    if isinstance(e, ir.Vector):
-        return ir.Vector(tuple(substitute(x, var, by) for x in e.items), e.span)
-    if isinstance(e, ir.Index):
-        return ir.Index(substitute(e.base, var, by), e.index, e.span)
-    if isinstance(e, ir.Neg):
-        return ir.Neg(substitute(e.arg, var, by), e.span)
-    if isinstance(e, ir.Pow):
-        return ir.Pow(substitute(e.base, var, by), e.exp, e.span)
-    if isinstance(e, ir.BinOp):
-        return ir.BinOp(e.op, substitute(e.lhs, var, by), substitute(e.rhs, var, by), e.span)
-    if isinstance(e, ir.Call):
-        return ir.Call(e.func, tuple(substitute(a, var, by) for a in e.args), e.span)
-    return e
+    return _Substitute(var, by).expr(e)
 
 
 def _subst_f(f: ir.Formula, var: str, by: ir.Expr) -> ir.Formula:
-    if isinstance(f, ir.Compare):
-        return ir.Compare(f.ops, tuple(substitute(a, var, by) for a in f.args), f.span)
-    if isinstance(f, ir.Not):
-        return ir.Not(_subst_f(f.arg, var, by), f.span)
-    if isinstance(f, ir.And | ir.Or):
-        return type(f)(tuple(_subst_f(a, var, by) for a in f.args), f.span)
-    if isinstance(f, ir.Implies | ir.Iff):
-        return type(f)(_subst_f(f.lhs, var, by), _subst_f(f.rhs, var, by), f.span)
-    if isinstance(f, ir.Quant):
-        body = f.body if f.var == var else _subst_f(f.body, var, by)
-        return ir.Quant(f.universal, f.var, f.set_name, body, f.span, f.var_span, f.set_span)
-    return f
+    return _Substitute(var, by).formula(f)
+
+
+class _Expand(Rebuild):
+    """Each quantifier over a set of known size expanded over its elements (expressions are kept)."""
+
+    def __init__(self, sizes: Mapping[str, int], dims: Mapping[str, int]) -> None:
+        self.sizes, self.dims = sizes, dims
+
+    def walk_Compare(self, f: ir.Compare) -> ir.Formula:
+        return f
+
+    def walk_Quant(self, f: ir.Quant) -> ir.Formula:
+        n = self.sizes[f.set_name]
+        if n == 0:
+            return ir.BoolConst(f.universal, f.span)
+        dim = self.dims[f.set_name]
+        parts = tuple(self.formula(_subst_f(f.body, f.var, ir.ElemRef(f.set_name, j, dim))) for j in range(n))
+        if n == 1:
+            return parts[0]
+        return ir.And(parts, f.span) if f.universal else ir.Or(parts, f.span)
 
 
 def expand(f: ir.Formula, sizes: Mapping[str, int], dims: Mapping[str, int]) -> ir.Formula:
     """``f`` with every quantifier expanded over ``sizes[set]`` elements of dimension ``dims[set]``."""
-    if isinstance(f, ir.Quant):
-        n = sizes[f.set_name]
-        if n == 0:
-            return ir.BoolConst(f.universal, f.span)
-        parts = tuple(
-            expand(_subst_f(f.body, f.var, ir.ElemRef(f.set_name, j, dims[f.set_name])), sizes, dims)
-            for j in range(n)
-        )
-        if n == 1:
-            return parts[0]
-        return ir.And(parts, f.span) if f.universal else ir.Or(parts, f.span)
-    if isinstance(f, ir.Not):
-        return ir.Not(expand(f.arg, sizes, dims), f.span)
-    if isinstance(f, ir.And | ir.Or):
-        return type(f)(tuple(expand(a, sizes, dims) for a in f.args), f.span)
-    if isinstance(f, ir.Implies | ir.Iff):
-        return type(f)(expand(f.lhs, sizes, dims), expand(f.rhs, sizes, dims), f.span)
-    return f
+    return _Expand(sizes, dims).formula(f)
 
 
 def dnf(f: ir.Formula, limit: int = 256, simplify: bool = False) -> list[Disjunct]:
@@ -90,27 +82,38 @@ def dnf(f: ir.Formula, limit: int = 256, simplify: bool = False) -> list[Disjunc
     return simplify_dnf(out) if simplify else out
 
 
-def _dnf(f: ir.Formula, limit: int) -> list[Disjunct]:
-    if isinstance(f, ir.BoolConst):
+class _DNF(Walker[list[Disjunct]]):
+    """The DNF of a quantifier-free NNF formula (``and``, ``or``, comparisons, constants)."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+
+    def walk_BoolConst(self, f: ir.BoolConst) -> list[Disjunct]:
         return [()] if f.value else []
-    if isinstance(f, ir.Compare):
-        return [tuple(ir.Compare((op,), (f.args[i], f.args[i + 1]), f.span) for i, op in enumerate(f.ops))]
-    if isinstance(f, ir.Or):
+
+    def walk_Compare(self, f: ir.Compare) -> list[Disjunct]:
+        return [ir.links(f)]
+
+    def walk_Or(self, f: ir.Or) -> list[Disjunct]:
         out: list[Disjunct] = []
         for a in f.args:
-            out += _dnf(a, limit)
-            if len(out) > limit:
-                raise NormalFormTooLarge(f"the DNF has more than {limit} disjuncts")
+            out += self.walk(a)
+            if len(out) > self.limit:
+                raise NormalFormTooLarge(f"the DNF has more than {self.limit} disjuncts")
         return _dedupe(out)
-    if isinstance(f, ir.And):
+
+    def walk_And(self, f: ir.And) -> list[Disjunct]:
         acc: list[Disjunct] = [()]
         for a in f.args:
-            part = _dnf(a, limit)
-            if len(acc) * len(part) > limit:
-                raise NormalFormTooLarge(f"the DNF has more than {limit} disjuncts")
+            part = self.walk(a)
+            if len(acc) * len(part) > self.limit:
+                raise NormalFormTooLarge(f"the DNF has more than {self.limit} disjuncts")
             acc = _dedupe([x + y for x in acc for y in part])
         return acc
-    raise TypeError(f"dnf expects a quantifier-free NNF formula, got {type(f).__name__}")
+
+
+def _dnf(f: ir.Formula, limit: int) -> list[Disjunct]:
+    return _DNF(limit).walk(f)
 
 
 def _dedupe(ds: list[Disjunct]) -> list[Disjunct]:
@@ -139,10 +142,6 @@ def flip(a: Atom) -> Atom:
     return ir.Compare((_FLIP[a.ops[0]],), a.args, a.span)
 
 
-def _links(f: ir.Compare) -> list[Atom]:
-    return [ir.Compare((op,), (f.args[i], f.args[i + 1]), f.span) for i, op in enumerate(f.ops)]
-
-
 def cnf(f: ir.Formula, limit: int = 256, simplify: bool = True) -> list[Clause]:
     """The CNF of a quantifier-free formula: a list of clauses (disjunctions of single comparisons).
 
@@ -155,27 +154,38 @@ def cnf(f: ir.Formula, limit: int = 256, simplify: bool = True) -> list[Clause]:
     return simplify_cnf(out) if simplify else out
 
 
-def _cnf(f: ir.Formula, limit: int) -> list[Clause]:
-    if isinstance(f, ir.BoolConst):
+class _CNF(Walker[list[Clause]]):
+    """The CNF of a quantifier-free NNF formula: the dual of :class:`_DNF`."""
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+
+    def walk_BoolConst(self, f: ir.BoolConst) -> list[Clause]:
         return [] if f.value else [()]
-    if isinstance(f, ir.Compare):
-        return [(a,) for a in _links(f)]
-    if isinstance(f, ir.And):
+
+    def walk_Compare(self, f: ir.Compare) -> list[Clause]:
+        return [(a,) for a in ir.links(f)]
+
+    def walk_And(self, f: ir.And) -> list[Clause]:
         out: list[Clause] = []
         for a in f.args:
-            out += _cnf(a, limit)
-            if len(out) > limit:
-                raise NormalFormTooLarge(f"the CNF has more than {limit} clauses")
+            out += self.walk(a)
+            if len(out) > self.limit:
+                raise NormalFormTooLarge(f"the CNF has more than {self.limit} clauses")
         return _dedupe(out)
-    if isinstance(f, ir.Or):
+
+    def walk_Or(self, f: ir.Or) -> list[Clause]:
         acc: list[Clause] = [()]
         for a in f.args:
-            part = _cnf(a, limit)
-            if len(acc) * len(part) > limit:
-                raise NormalFormTooLarge(f"the CNF has more than {limit} clauses")
+            part = self.walk(a)
+            if len(acc) * len(part) > self.limit:
+                raise NormalFormTooLarge(f"the CNF has more than {self.limit} clauses")
             acc = simplify_cnf(_dedupe([x + y for x in acc for y in part]))
         return acc
-    raise TypeError(f"cnf expects a quantifier-free NNF formula, got {type(f).__name__}")
+
+
+def _cnf(f: ir.Formula, limit: int) -> list[Clause]:
+    return _CNF(limit).walk(f)
 
 
 def _simplify(groups: list[tuple[Atom, ...]]) -> list[tuple[Atom, ...]]:
@@ -244,104 +254,97 @@ class TseitinCNF:
     root: Literal | None  # None: the input folded to a constant (``clauses`` is then [] or [()])
 
 
+def _neg(lit: Literal) -> Literal:
+    return lit.negate() if isinstance(lit, DefLit) else flip(lit)
+
+
+class _Tseitin(DagWalker[Literal | bool]):
+    """Each ``and``/``or`` node of a quantifier-free NNF (once per node object) named by a definition."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.clauses: list[TClause] = []
+        self.count = 0
+
+    def walk_BoolConst(self, h: ir.BoolConst) -> Literal | bool:
+        return h.value
+
+    def walk_Compare(self, h: ir.Compare) -> Literal | bool:
+        links = ir.links(h)
+        return links[0] if len(links) == 1 else self.walk(ir.And(links, h.span))
+
+    def walk_And(self, h: ir.And) -> Literal | bool:
+        return self._junction(h.args, conj=True)
+
+    def walk_Or(self, h: ir.Or) -> Literal | bool:
+        return self._junction(h.args, conj=False)
+
+    def _junction(self, args: tuple[ir.Formula, ...], conj: bool) -> Literal | bool:
+        lits: list[Literal] = []
+        for a in args:
+            la = self.walk(a)
+            if isinstance(la, bool):
+                if la != conj:  # a false conjunct / a true disjunct decides the node
+                    return la
+                continue
+            if la not in lits:
+                lits.append(la)
+        if not lits:
+            return conj
+        if len(lits) == 1:
+            return lits[0]
+        self.count += 1
+        t = DefLit(self.count)
+        if conj:  # t -> l_i ; (l_1 and ...) -> t
+            self.clauses.extend((t.negate(), li) for li in lits)
+            self.clauses.append((t, *[_neg(li) for li in lits]))
+        else:  # t -> (l_1 or ...) ; l_i -> t
+            self.clauses.append((t.negate(), *lits))
+            self.clauses.extend((_neg(li), t) for li in lits)
+        return t
+
+
 def tseitin(f: ir.Formula) -> TseitinCNF:
     """The Tseitin CNF of a quantifier-free formula, linear in the size of its NNF (shared nodes once)."""
-    g = nnf(f)
-    clauses: list[TClause] = []
-    memo: dict[int, Literal | bool] = {}
-    keep: list[ir.Formula] = []
-    count = 0
-
-    def neg(lit: Literal) -> Literal:
-        return lit.negate() if isinstance(lit, DefLit) else flip(lit)
-
-    def go(h: ir.Formula) -> Literal | bool:
-        nonlocal count
-        hit = memo.get(id(h))
-        if hit is not None:
-            return hit
-        out: Literal | bool
-        if isinstance(h, ir.BoolConst):
-            out = h.value
-        elif isinstance(h, ir.Compare):
-            links = _links(h)
-            out = links[0] if len(links) == 1 else go(ir.And(tuple(links), h.span))
-        elif isinstance(h, ir.And | ir.Or):
-            conj = isinstance(h, ir.And)
-            lits: list[Literal] = []
-            out = None  # type: ignore[assignment]
-            for a in h.args:
-                la = go(a)
-                if isinstance(la, bool):
-                    if la != conj:  # a false conjunct / a true disjunct decides the node
-                        out = la
-                        break
-                    continue
-                if la not in lits:
-                    lits.append(la)
-            if out is None:
-                if not lits:
-                    out = conj
-                elif len(lits) == 1:
-                    out = lits[0]
-                else:
-                    count += 1
-                    t = DefLit(count)
-                    if conj:  # t -> l_i ; (l_1 and ...) -> t
-                        clauses.extend((t.negate(), li) for li in lits)
-                        clauses.append((t, *[neg(li) for li in lits]))
-                    else:  # t -> (l_1 or ...) ; l_i -> t
-                        clauses.append((t.negate(), *lits))
-                        clauses.extend((neg(li), t) for li in lits)
-                    out = t
-        else:
-            raise TypeError(f"tseitin expects a quantifier-free formula, got {type(h).__name__}")
-        memo[id(h)] = out
-        keep.append(h)
-        return out
-
-    root = go(g)
+    w = _Tseitin()
+    root = w.walk(nnf(f))
     if isinstance(root, bool):
         return TseitinCNF(() if root else ((),), 0, None)
-    return TseitinCNF((*clauses, (root,)), count, root)
+    return TseitinCNF((*w.clauses, (root,)), w.count, root)
+
+
+class _Fold(DagWalker[ir.Formula]):
+    def _leaf(self, g: ir.Formula) -> ir.Formula:
+        return g
+
+    walk_BoolConst = walk_Compare = _leaf
+
+    def walk_And(self, g: ir.And) -> ir.Formula:
+        return self._junction(g, conj=True)
+
+    def walk_Or(self, g: ir.Or) -> ir.Formula:
+        return self._junction(g, conj=False)
+
+    def _junction(self, g: ir.And | ir.Or, conj: bool) -> ir.Formula:
+        args: list[ir.Formula] = []
+        for a in g.args:
+            b = self.walk(a)
+            if isinstance(b, ir.BoolConst):
+                if b.value != conj:
+                    return ir.BoolConst(not conj, g.span)
+                continue
+            for c in b.args if type(b) is type(g) else (b,):  # type: ignore[attr-defined]
+                if c not in args:
+                    args.append(c)
+        if not args:
+            return ir.BoolConst(conj, g.span)
+        if len(args) == 1:
+            return args[0]
+        return type(g)(tuple(args), g.span)
 
 
 def fold_constants(f: ir.Formula) -> ir.Formula:
     """An equivalent formula without ``true``/``false`` inside ``and``/``or`` (a ``false`` conjunct or a
     ``true`` disjunct decides the node; the neutral ones are dropped), nested ``and``/``or`` of the same kind
-    flattened, and repeated arguments dropped. Meant for quantifier-free NNF; shared nodes stay shared."""
-    memo: dict[int, ir.Formula] = {}
-    keep: list[ir.Formula] = []
-
-    def go(g: ir.Formula) -> ir.Formula:
-        hit = memo.get(id(g))
-        if hit is not None:
-            return hit
-        out = g
-        if isinstance(g, ir.And | ir.Or):
-            conj = isinstance(g, ir.And)
-            args: list[ir.Formula] = []
-            decided = False
-            for a in g.args:
-                b = go(a)
-                if isinstance(b, ir.BoolConst):
-                    if b.value != conj:
-                        decided = True
-                        break
-                    continue
-                for c in b.args if type(b) is type(g) else (b,):  # type: ignore[attr-defined]
-                    if c not in args:
-                        args.append(c)
-            if decided:
-                out = ir.BoolConst(not conj, g.span)
-            elif not args:
-                out = ir.BoolConst(conj, g.span)
-            elif len(args) == 1:
-                out = args[0]
-            else:
-                out = type(g)(tuple(args), g.span)
-        memo[id(g)] = out
-        keep.append(g)
-        return out
-
-    return go(f)
+    flattened, and repeated arguments dropped. For quantifier-free NNF; shared nodes stay shared."""
+    return _Fold().walk(f)

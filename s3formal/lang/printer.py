@@ -8,6 +8,7 @@ quantifiers inside other operators (a quantifier's body extends as far right as 
 from __future__ import annotations
 
 from s3formal.lang import ir
+from s3formal.lang.walk import Walker
 
 # formula levels, loosest first
 _F_QUANT, _F_IFF, _F_IMP, _F_OR, _F_AND, _F_NOT, _F_ATOM = range(7)
@@ -15,61 +16,105 @@ _F_QUANT, _F_IFF, _F_IMP, _F_OR, _F_AND, _F_NOT, _F_ATOM = range(7)
 _E_SUM, _E_PROD, _E_UNARY, _E_POW, _E_POSTFIX, _E_PRIMARY = range(6)
 
 
-def print_expr(e: ir.Expr, level: int = _E_SUM) -> str:  # noqa: C901 - one dispatch over node types
-    """Spec text for an expression, parenthesised if it binds looser than ``level``."""
-    if isinstance(e, ir.Num):
+class _Printer(Walker[str]):
+    """``walk(node, level)``: spec text for an expression or formula, parenthesised if it binds looser
+    than ``level``."""
+
+    def walk_Num(self, e: ir.Num, level: int) -> str:
         if e.value < 0:
             return _wrap(f"-{ir.format_number(-e.value, e.integer)}", _E_UNARY, level)
         return ir.format_number(e.value, e.integer)
-    if isinstance(e, ir.Inf):
+
+    def walk_Inf(self, e: ir.Inf, level: int) -> str:
         return "inf"
-    if isinstance(e, ir.Name):
+
+    def walk_Name(self, e: ir.Name, level: int) -> str:
         return e.id
-    if isinstance(e, ir.StateRef | ir.ObjectRef | ir.VarRef):
+
+    def walk_StateRef(self, e: ir.StateRef | ir.ObjectRef | ir.VarRef, level: int) -> str:
         return e.name
-    if isinstance(e, ir.ElemRef):  # only in expanded formulas: shown as SET<j>, which does not parse
-        return f"{e.set_name}<{e.index}>"
-    if isinstance(e, ir.Vector):
-        return "[" + ", ".join(print_expr(x) for x in e.items) + "]"
-    if isinstance(e, ir.Index):
-        return f"{print_expr(e.base, _E_POSTFIX)}[{e.index}]"
-    if isinstance(e, ir.Neg):
-        return _wrap("-" + print_expr(e.arg, _E_UNARY), _E_UNARY, level)
-    if isinstance(e, ir.Pow):
-        return _wrap(f"{print_expr(e.base, _E_POSTFIX)}^{e.exp}", _E_POW, level)
-    if isinstance(e, ir.BinOp):
+
+    walk_ObjectRef = walk_VarRef = walk_StateRef
+
+    def walk_ElemRef(self, e: ir.ElemRef, level: int) -> str:
+        return f"{e.set_name}<{e.index}>"  # only in expanded formulas: shown as SET<j>, which does not parse
+
+    def walk_Vector(self, e: ir.Vector, level: int) -> str:
+        return "[" + ", ".join(self.walk(x, _E_SUM) for x in e.items) + "]"
+
+    def walk_Index(self, e: ir.Index, level: int) -> str:
+        return f"{self.walk(e.base, _E_POSTFIX)}[{e.index}]"
+
+    def walk_Neg(self, e: ir.Neg, level: int) -> str:
+        return _wrap("-" + self.walk(e.arg, _E_UNARY), _E_UNARY, level)
+
+    def walk_Pow(self, e: ir.Pow, level: int) -> str:
+        return _wrap(f"{self.walk(e.base, _E_POSTFIX)}^{e.exp}", _E_POW, level)
+
+    def walk_BinOp(self, e: ir.BinOp, level: int) -> str:
         mine = _E_SUM if e.op in "+-" else _E_PROD
-        text = f"{print_expr(e.lhs, mine)} {e.op} {print_expr(e.rhs, mine + 1)}"
-        return _wrap(text, mine, level)
-    if isinstance(e, ir.Call):
-        return f"{e.func}(" + ", ".join(print_expr(a) for a in e.args) + ")"
-    raise TypeError(f"cannot print expression node {type(e).__name__}")
+        return _wrap(f"{self.walk(e.lhs, mine)} {e.op} {self.walk(e.rhs, mine + 1)}", mine, level)
+
+    def walk_Call(self, e: ir.Call, level: int) -> str:
+        return f"{e.func}(" + ", ".join(self.walk(a, _E_SUM) for a in e.args) + ")"
+
+    def walk_BoolConst(self, f: ir.BoolConst, level: int) -> str:
+        return "true" if f.value else "false"
+
+    def walk_Compare(self, f: ir.Compare, level: int) -> str:
+        parts = [self.walk(f.args[0], _E_SUM)]
+        for op, arg in zip(f.ops, f.args[1:], strict=True):
+            parts += [op, self.walk(arg, _E_SUM)]
+        return " ".join(parts)
+
+    def walk_Not(self, f: ir.Not, level: int) -> str:
+        return _wrap("not " + self.walk(f.arg, _F_NOT), _F_NOT, level)
+
+    def walk_And(self, f: ir.And, level: int) -> str:
+        return _wrap(" and ".join(self.walk(a, _F_NOT) for a in f.args), _F_AND, level)
+
+    def walk_Or(self, f: ir.Or, level: int) -> str:
+        return _wrap(" or ".join(self.walk(a, _F_AND) for a in f.args), _F_OR, level)
+
+    def walk_Implies(self, f: ir.Implies, level: int) -> str:
+        return _wrap(f"{self.walk(f.lhs, _F_OR)} -> {self.walk(f.rhs, _F_IMP)}", _F_IMP, level)
+
+    def walk_Iff(self, f: ir.Iff, level: int) -> str:
+        return _wrap(f"{self.walk(f.lhs, _F_IMP)} <-> {self.walk(f.rhs, _F_IMP)}", _F_IFF, level)
+
+    def walk_Quant(self, f: ir.Quant, level: int) -> str:
+        q = "forall" if f.universal else "exists"
+        return _wrap(f"{q} {f.var} in {f.set_name}: {self.walk(f.body, _F_QUANT)}", _F_QUANT, level)
+
+    def walk_ConstDecl(self, d: ir.ConstDecl, level: int) -> str:
+        return f"const {d.name} = {self.walk(d.expr, _E_SUM)}"
+
+    def walk_StateDecl(self, d: ir.StateDecl, level: int) -> str:
+        sl = f"{d.start}" if d.stop is None else f"{d.start}:{d.stop}"
+        return f"state {d.name} = obs[{sl}]{_bounds(d.bounds)}"
+
+    def walk_ObjectDecl(self, d: ir.ObjectDecl, level: int) -> str:
+        return f"object {d.name} : {d.type}{_bounds(d.bounds)}"
+
+    def walk_ObjectSetDecl(self, d: ir.ObjectSetDecl, level: int) -> str:
+        n = "*" if d.count is None else str(d.count)
+        return f"objects {d.name} : {d.type}[{n}]{_bounds(d.bounds)}"
+
+    def walk_ConstraintDecl(self, d: ir.ConstraintDecl, level: int) -> str:
+        return f"constraint {d.name} : {self.walk(d.formula, _F_QUANT)}"
+
+
+_PRINTER = _Printer()
+
+
+def print_expr(e: ir.Expr, level: int = _E_SUM) -> str:
+    """Spec text for an expression, parenthesised if it binds looser than ``level``."""
+    return _PRINTER.walk(e, level)
 
 
 def print_formula(f: ir.Formula, level: int = _F_QUANT) -> str:
     """Spec text for a formula, parenthesised if it binds looser than ``level``."""
-    if isinstance(f, ir.BoolConst):
-        return "true" if f.value else "false"
-    if isinstance(f, ir.Compare):
-        parts = [print_expr(f.args[0])]
-        for op, arg in zip(f.ops, f.args[1:], strict=True):
-            parts += [op, print_expr(arg)]
-        return " ".join(parts)
-    if isinstance(f, ir.Not):
-        return _wrap("not " + print_formula(f.arg, _F_NOT), _F_NOT, level)
-    if isinstance(f, ir.And):
-        return _wrap(" and ".join(print_formula(a, _F_NOT) for a in f.args), _F_AND, level)
-    if isinstance(f, ir.Or):
-        return _wrap(" or ".join(print_formula(a, _F_AND) for a in f.args), _F_OR, level)
-    if isinstance(f, ir.Implies):
-        text = f"{print_formula(f.lhs, _F_OR)} -> {print_formula(f.rhs, _F_IMP)}"
-        return _wrap(text, _F_IMP, level)
-    if isinstance(f, ir.Iff):
-        return _wrap(f"{print_formula(f.lhs, _F_IMP)} <-> {print_formula(f.rhs, _F_IMP)}", _F_IFF, level)
-    if isinstance(f, ir.Quant):
-        q = "forall" if f.universal else "exists"
-        return _wrap(f"{q} {f.var} in {f.set_name}: {print_formula(f.body)}", _F_QUANT, level)
-    raise TypeError(f"cannot print formula node {type(f).__name__}")
+    return _PRINTER.walk(f, level)
 
 
 def _wrap(text: str, mine: int, context: int) -> str:
@@ -81,19 +126,7 @@ def _bounds(b: ir.Bounds | None) -> str:
 
 
 def print_decl(d: ir.Decl) -> str:
-    if isinstance(d, ir.ConstDecl):
-        return f"const {d.name} = {print_expr(d.expr)}"
-    if isinstance(d, ir.StateDecl):
-        sl = f"{d.start}" if d.stop is None else f"{d.start}:{d.stop}"
-        return f"state {d.name} = obs[{sl}]{_bounds(d.bounds)}"
-    if isinstance(d, ir.ObjectDecl):
-        return f"object {d.name} : {d.type}{_bounds(d.bounds)}"
-    if isinstance(d, ir.ObjectSetDecl):
-        n = "*" if d.count is None else str(d.count)
-        return f"objects {d.name} : {d.type}[{n}]{_bounds(d.bounds)}"
-    if isinstance(d, ir.ConstraintDecl):
-        return f"constraint {d.name} : {print_formula(d.formula)}"
-    raise TypeError(f"cannot print declaration {type(d).__name__}")
+    return _PRINTER.walk(d, 0)
 
 
 def print_module(m: ir.Module) -> str:
