@@ -16,7 +16,7 @@ from s3formal.lang.nnf import nnf
 from s3formal.lang.normal import expand, substitute
 from s3formal.lang.printer import print_formula
 from s3formal.lang.resolve import parse_spec
-from s3formal.lang.walk import DagWalker, Rebuild, Walker
+from s3formal.lang.walk import DagWalker, Rebuild, Walker, comparisons
 from tests.strategies import formula, spec_text
 
 
@@ -95,38 +95,16 @@ def test_rebuild_is_the_identity(f: ir.Formula) -> None:
 @settings(max_examples=60, deadline=None)
 @given(formula(depth=2))
 def test_a_chain_holds_exactly_when_its_links_do(f: ir.Formula) -> None:
+    """Over the expanded formula's chains, ``ir.links`` and the exact evaluator (sets of two elements)."""
     spec = parse_spec(spec_text(f))
-    g = spec.constraints[0].formula
+    g = expand(spec.constraints[0].formula, {"H": 2, "K": 2}, {"H": 2, "K": 2})
     pt = witness.Point(
         states={"x": Fraction(1, 2), "y": Fraction(-3, 4), "p": [Fraction(1), Fraction(-1, 4)]},
         objects={"g": [Fraction(0), Fraction(3, 2)]},
         sets={s: [[Fraction(1, 4), Fraction(j)] for j in range(2)] for s in ("H", "K")},
     )
 
-    class Chains(Walker[list[ir.Compare]]):
-        def walk_Compare(self, c: ir.Compare) -> list[ir.Compare]:
-            return [c]
-
-        def walk_BoolConst(self, c: ir.BoolConst) -> list[ir.Compare]:
-            return []
-
-        def walk_Not(self, c: ir.Not) -> list[ir.Compare]:
-            return self.walk(c.arg)
-
-        def walk_And(self, c: ir.And | ir.Or) -> list[ir.Compare]:
-            return [x for a in c.args for x in self.walk(a)]
-
-        walk_Or = walk_And
-
-        def walk_Implies(self, c: ir.Implies | ir.Iff) -> list[ir.Compare]:
-            return self.walk(c.lhs) + self.walk(c.rhs)
-
-        walk_Iff = walk_Implies
-
-        def walk_Quant(self, c: ir.Quant) -> list[ir.Compare]:
-            return []  # the chains under a quantifier read its variable
-
-    for chain in Chains().walk(g):
+    for chain in comparisons(g):
         parts = ir.links(chain)
         assert len(parts) == len(chain.ops) and all(len(p.ops) == 1 for p in parts)
         assert all(p.span == chain.span for p in parts)

@@ -16,146 +16,45 @@ no silent approximation.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from fractions import Fraction
-from typing import TypeAlias, Union
+from typing import Any, cast
 
 import z3
 
-from s3formal.errors import SolverError
+from s3formal.check.domain import (
+    DEFAULT_COUNT,
+    Domain,
+    Scalar,
+    Unsupported,
+    Value,
+    build_domain,
+    const,
+    power,
+    rational,
+    solver,
+    zabs,
+)
 from s3formal.lang import ir
-from s3formal.lang.resolve import Spec
+from s3formal.lang.walk import Walker
 
-Scalar: TypeAlias = z3.ArithRef
-Value: TypeAlias = Union[Scalar, list[Scalar]]  # noqa: UP007 - a runtime alias
-DEFAULT_COUNT = 2
-
-
-class Unsupported(SolverError):
-    """A formula is outside the fragment the checker decides; ``reason`` says why."""
-
-    def __init__(self, reason: str) -> None:
-        self.reason = reason
-        super().__init__(reason)
-
-
-def rational(value: float) -> Fraction:
-    """The rational a spec's number stands for: its shortest decimal form (``0.35`` is 7/20)."""
-    if not math.isfinite(value):
-        raise Unsupported(f"the number {value} is not finite")
-    return Fraction(repr(float(value)))
+__all__ = [
+    "DEFAULT_COUNT",
+    "Domain",
+    "Encoder",
+    "Scalar",
+    "Unsupported",
+    "Value",
+    "build_domain",
+    "const",
+    "power",
+    "rational",
+    "solver",
+    "zabs",
+]
 
 
-def const(value: Fraction | float | int) -> Scalar:
-    q = value if isinstance(value, Fraction) else rational(float(value))
-    return z3.RealVal(f"{q.numerator}/{q.denominator}")
-
-
-def power(e: Scalar, n: int) -> Scalar:
-    """``e ** n`` as a product (a monomial for the nonlinear solver), by repeated squaring."""
-    if n == 0:
-        return const(1)
-    if z3.is_rational_value(e):
-        return const(Fraction(e.numerator_as_long(), e.denominator_as_long()) ** n)
-    if n == 1:
-        return e
-    half = power(e, n // 2)
-    sq = half * half
-    return sq * e if n % 2 else sq
-
-
-def zabs(e: Scalar) -> Scalar:
-    return z3.If(e >= 0, e, -e)
-
-
-@dataclass
-class Domain:
-    """The Z3 variables of a spec and their bounds.
-
-    ``states``/``objects`` map a name to its components (a scalar has one); ``sets`` maps a set name to
-    its elements, each a list of components. ``counts`` is the number of elements of each ``[*]`` set.
-    """
-
-    states: dict[str, list[Scalar]] = field(default_factory=dict)
-    objects: dict[str, list[Scalar]] = field(default_factory=dict)
-    sets: dict[str, list[list[Scalar]]] = field(default_factory=dict)
-    bounds: dict[str, list[z3.BoolRef]] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
-    scalar: dict[str, bool] = field(default_factory=dict)  # a real (not a vector) state, object or element
-
-    def state_bounds(self, names: Sequence[str] | None = None) -> list[z3.BoolRef]:
-        return [b for n in (self.states if names is None else names) for b in self.bounds[n]]
-
-    def layout_bounds(self) -> list[z3.BoolRef]:
-        return [b for n in [*self.objects, *self.sets] for b in self.bounds[n]]
-
-    def state_vars(self, names: Sequence[str] | None = None) -> list[Scalar]:
-        return [v for n in (self.states if names is None else names) for v in self.states[n]]
-
-    def layout_vars(self) -> list[Scalar]:
-        out = [v for comps in self.objects.values() for v in comps]
-        out += [v for elems in self.sets.values() for el in elems for v in el]
-        return out
-
-
-def _bounds(xs: Sequence[Scalar], lo: float, hi: float) -> list[z3.BoolRef]:
-    out: list[z3.BoolRef] = []
-    for x in xs:
-        if math.isfinite(lo):
-            out.append(x >= const(lo))
-        if math.isfinite(hi):
-            out.append(x <= const(hi))
-    return out
-
-
-def build_domain(spec: Spec, counts: dict[str, int] | None = None) -> Domain:
-    """Variables for every state, object and set element of ``spec``, with their domain bounds.
-
-    ``counts`` sizes the ``[*]`` sets (default :data:`DEFAULT_COUNT`); naming a fixed-size set or an
-    unknown name there is a :class:`~s3formal.errors.ConfigError`.
-    """
-    from s3formal.errors import ConfigError
-
-    counts = dict(counts or {})
-    known = {s.name: s for s in spec.sets}
-    for name, n in counts.items():
-        if name not in known:
-            raise ConfigError(f"--count {name}={n}: the spec has no set of objects named '{name}'")
-        if known[name].count is not None:
-            raise ConfigError(f"--count {name}={n}: '{name}' has a fixed size ({known[name].count})")
-        if n < 0:
-            raise ConfigError(f"--count {name}={n}: a count must be >= 0")
-    d = Domain()
-    for s in spec.states:
-        comps = [z3.Real(s.name)] if s.stop is None else [z3.Real(f"{s.name}[{i}]") for i in range(s.size)]
-        d.states[s.name] = comps
-        d.scalar[s.name] = s.stop is None
-        d.bounds[s.name] = _bounds(comps, s.lo, s.hi)
-    for o in spec.objects:
-        k = o.type.dim
-        comps = [z3.Real(o.name)] if k == 0 else [z3.Real(f"{o.name}[{i}]") for i in range(k)]
-        d.objects[o.name] = comps
-        d.scalar[o.name] = k == 0
-        d.bounds[o.name] = _bounds(comps, o.lo, o.hi)
-    for st in spec.sets:
-        n = st.count if st.count is not None else counts.get(st.name, DEFAULT_COUNT)
-        if st.count is None:
-            d.counts[st.name] = n
-        k = st.type.dim
-        elems: list[list[Scalar]] = []
-        d.bounds[st.name] = []
-        for j in range(n):
-            el = [z3.Real(f"{st.name}#{j}")] if k == 0 else [z3.Real(f"{st.name}#{j}[{i}]") for i in range(k)]
-            elems.append(el)
-            d.bounds[st.name] += _bounds(el, st.lo, st.hi)
-        d.sets[st.name] = elems
-        d.scalar[st.name] = k == 0
-    return d
-
-
-class Encoder:
+class Encoder(Walker[Any]):
     """Encodes resolved formulas over a :class:`Domain`; norm auxiliaries go to ``aux_vars``/``aux_defs``."""
 
     def __init__(self, domain: Domain) -> None:
@@ -174,35 +73,43 @@ class Encoder:
 
     # -- formulas -----------------------------------------------------------------------------------------
     def formula(self, f: ir.Formula) -> z3.BoolRef:
-        if isinstance(f, ir.BoolConst):
-            return z3.BoolVal(f.value)
-        if isinstance(f, ir.Compare):
-            links = [self.compare(op, f.args[i], f.args[i + 1]) for i, op in enumerate(f.ops)]
-            return links[0] if len(links) == 1 else z3.And(*links)
-        if isinstance(f, ir.Not):
-            return z3.Not(self.formula(f.arg))
-        if isinstance(f, ir.And):
-            return z3.And(*[self.formula(a) for a in f.args]) if f.args else z3.BoolVal(True)
-        if isinstance(f, ir.Or):
-            return z3.Or(*[self.formula(a) for a in f.args]) if f.args else z3.BoolVal(False)
-        if isinstance(f, ir.Implies):
-            return z3.Implies(self.formula(f.lhs), self.formula(f.rhs))
-        if isinstance(f, ir.Iff):
-            return self.formula(f.lhs) == self.formula(f.rhs)
-        if isinstance(f, ir.Quant):
-            parts = []
-            saved = self._env.get(f.var)
-            for el in self.domain.sets[f.set_name]:
-                self._env[f.var] = list(el)
-                parts.append(self.formula(f.body))
-            if saved is None:
-                self._env.pop(f.var, None)
-            else:
-                self._env[f.var] = saved
-            if not parts:
-                return z3.BoolVal(f.universal)
-            return z3.And(*parts) if f.universal else z3.Or(*parts)
-        raise TypeError(f"unknown formula node {type(f).__name__}")
+        return cast(z3.BoolRef, self.walk(f))
+
+    def walk_BoolConst(self, f: ir.BoolConst) -> z3.BoolRef:
+        return z3.BoolVal(f.value)
+
+    def walk_Compare(self, f: ir.Compare) -> z3.BoolRef:
+        links = [self.compare(c.ops[0], c.args[0], c.args[1]) for c in ir.links(f)]
+        return links[0] if len(links) == 1 else z3.And(*links)
+
+    def walk_Not(self, f: ir.Not) -> z3.BoolRef:
+        return z3.Not(self.formula(f.arg))
+
+    def walk_And(self, f: ir.And) -> z3.BoolRef:
+        return z3.And(*[self.formula(a) for a in f.args]) if f.args else z3.BoolVal(True)
+
+    def walk_Or(self, f: ir.Or) -> z3.BoolRef:
+        return z3.Or(*[self.formula(a) for a in f.args]) if f.args else z3.BoolVal(False)
+
+    def walk_Implies(self, f: ir.Implies) -> z3.BoolRef:
+        return z3.Implies(self.formula(f.lhs), self.formula(f.rhs))
+
+    def walk_Iff(self, f: ir.Iff) -> z3.BoolRef:
+        return self.formula(f.lhs) == self.formula(f.rhs)
+
+    def walk_Quant(self, f: ir.Quant) -> z3.BoolRef:
+        parts = []
+        saved = self._env.get(f.var)
+        for el in self.domain.sets[f.set_name]:
+            self._env[f.var] = list(el)
+            parts.append(self.formula(f.body))
+        if saved is None:
+            self._env.pop(f.var, None)
+        else:
+            self._env[f.var] = saved
+        if not parts:
+            return z3.BoolVal(f.universal)
+        return z3.And(*parts) if f.universal else z3.Or(*parts)
 
     def compare(self, op: str, a: ir.Expr, b: ir.Expr) -> z3.BoolRef:
         """One link ``a op b``; a bare integer-order norm on one side is compared without a root."""
@@ -248,37 +155,50 @@ class Encoder:
             raise TypeError("expected a real, got a vector")
         return v
 
-    def value(self, e: ir.Expr) -> Value:  # noqa: C901 - one dispatch over node types
-        if isinstance(e, ir.Num):
-            return const(e.value)
-        if isinstance(e, ir.StateRef):
-            comps = self.domain.states[e.name]
-            return comps[0] if e.stop is None else list(comps)
-        if isinstance(e, ir.ObjectRef):
-            comps = self.domain.objects[e.name]
-            return comps[0] if e.dim == 0 else list(comps)
-        if isinstance(e, ir.VarRef):
-            el = self._env[e.name]
-            assert isinstance(el, list)
-            return el[0] if e.dim == 0 else list(el)
-        if isinstance(e, ir.ElemRef):  # an element of a set, once a quantifier is expanded
-            el = self.domain.sets[e.set_name][e.index]
-            return el[0] if e.dim == 0 else list(el)
-        if isinstance(e, ir.Vector):
-            return [self.scalar(i) for i in e.items]
-        if isinstance(e, ir.Index):
-            base = self.value(e.base)
-            assert isinstance(base, list)
-            return base[e.index]
-        if isinstance(e, ir.Neg):
-            return _map(lambda x: _fold(-x), self.value(e.arg))
-        if isinstance(e, ir.Pow):
-            return _fold(power(self.scalar(e.base), e.exp))
-        if isinstance(e, ir.BinOp):
-            return _map(_fold, self._binop(e))
-        if isinstance(e, ir.Call):
-            return self._call(e)
-        raise Unsupported(f"cannot encode the expression node {type(e).__name__}")
+    def value(self, e: ir.Expr) -> Value:
+        if not self.handles(e):
+            raise Unsupported(f"cannot encode the expression node {type(e).__name__}")
+        return cast(Value, self.walk(e))
+
+    def walk_Num(self, e: ir.Num) -> Value:
+        return const(e.value)
+
+    def walk_StateRef(self, e: ir.StateRef) -> Value:
+        comps = self.domain.states[e.name]
+        return comps[0] if e.stop is None else list(comps)
+
+    def walk_ObjectRef(self, e: ir.ObjectRef) -> Value:
+        comps = self.domain.objects[e.name]
+        return comps[0] if e.dim == 0 else list(comps)
+
+    def walk_VarRef(self, e: ir.VarRef) -> Value:
+        el = self._env[e.name]
+        assert isinstance(el, list)
+        return el[0] if e.dim == 0 else list(el)
+
+    def walk_ElemRef(self, e: ir.ElemRef) -> Value:  # an element of a set, once a quantifier is expanded
+        el = self.domain.sets[e.set_name][e.index]
+        return el[0] if e.dim == 0 else list(el)
+
+    def walk_Vector(self, e: ir.Vector) -> Value:
+        return [self.scalar(i) for i in e.items]
+
+    def walk_Index(self, e: ir.Index) -> Value:
+        base = self.value(e.base)
+        assert isinstance(base, list)
+        return base[e.index]
+
+    def walk_Neg(self, e: ir.Neg) -> Value:
+        return _map(lambda x: _fold(-x), self.value(e.arg))
+
+    def walk_Pow(self, e: ir.Pow) -> Value:
+        return _fold(power(self.scalar(e.base), e.exp))
+
+    def walk_BinOp(self, e: ir.BinOp) -> Value:
+        return _map(_fold, self._binop(e))
+
+    def walk_Call(self, e: ir.Call) -> Value:
+        return self._call(e)
 
     def _binop(self, e: ir.BinOp) -> Value:
         lhs = self.value(e.lhs)
@@ -389,12 +309,3 @@ def _bare_norm_order(e: ir.Expr) -> int | None:
         return None
     p = _integer_order(order)
     return p if p >= 2 else None
-
-
-def solver(timeout_s: float, linear: bool = False) -> z3.Solver:
-    """A fresh solver with Z3's ``timeout`` (ms) and a deterministic ``rlimit`` backstop set
-    (``linear``: one specialised for quantifier-free linear real arithmetic)."""
-    s = z3.SolverFor("QF_LRA") if linear else z3.Solver()
-    s.set("timeout", max(1, int(timeout_s * 1000)))
-    s.set("rlimit", max(1, int(timeout_s * 50_000_000)))
-    return s

@@ -42,6 +42,7 @@ from s3formal.lang.normal import (
     tseitin,
 )
 from s3formal.lang.resolve import Constraint, Spec
+from s3formal.lang.walk import Walker, comparisons
 
 Margin = Union[z3.ArithRef, float]  # noqa: UP007 - a runtime alias; a float is +inf or -inf
 INF = math.inf
@@ -74,30 +75,45 @@ def _fold(op: str, xs: Sequence[Margin], empty: float) -> Margin:
     return acc
 
 
+class _Margin(Walker[Margin]):
+    """``rho`` of an expanded formula, by the table of the contract's section 6."""
+
+    def __init__(self, enc: Encoder) -> None:
+        self.enc = enc
+
+    def walk_BoolConst(self, f: ir.BoolConst) -> Margin:
+        return INF if f.value else -INF
+
+    def walk_Compare(self, f: ir.Compare) -> Margin:
+        links: list[Margin] = []
+        for c in ir.links(f):
+            a, b = self.enc.scalar(c.args[0]), self.enc.scalar(c.args[1])
+            links.append(b - a if c.ops[0] in ("<=", "<") else a - b)
+        return _fold("min", links, INF)
+
+    def walk_Not(self, f: ir.Not) -> Margin:
+        return _neg(self.walk(f.arg))
+
+    def walk_And(self, f: ir.And) -> Margin:
+        return _fold("min", [self.walk(a) for a in f.args], INF)
+
+    def walk_Or(self, f: ir.Or) -> Margin:
+        return _fold("max", [self.walk(a) for a in f.args], -INF)
+
+    def walk_Implies(self, f: ir.Implies) -> Margin:
+        return _max(_neg(self.walk(f.lhs)), self.walk(f.rhs))
+
+    def walk_Iff(self, f: ir.Iff) -> Margin:
+        a, b = self.walk(f.lhs), self.walk(f.rhs)
+        return _min(_max(_neg(a), b), _max(a, _neg(b)))
+
+    def walk_Quant(self, f: ir.Quant) -> Margin:
+        raise TypeError("margin expects an expanded formula (use s3formal.lang.normal.expand)")
+
+
 def margin(enc: Encoder, f: ir.Formula) -> Margin:
     """``rho(f)`` as a Z3 term (or ``+inf``/``-inf``), by the table of the contract's section 6."""
-    if isinstance(f, ir.BoolConst):
-        return INF if f.value else -INF
-    if isinstance(f, ir.Compare):
-        links: list[Margin] = []
-        for i, op in enumerate(f.ops):
-            a, b = enc.scalar(f.args[i]), enc.scalar(f.args[i + 1])
-            links.append(b - a if op in ("<=", "<") else a - b)
-        return _fold("min", links, INF)
-    if isinstance(f, ir.Not):
-        return _neg(margin(enc, f.arg))
-    if isinstance(f, ir.And):
-        return _fold("min", [margin(enc, a) for a in f.args], INF)
-    if isinstance(f, ir.Or):
-        return _fold("max", [margin(enc, a) for a in f.args], -INF)
-    if isinstance(f, ir.Implies):
-        return _max(_neg(margin(enc, f.lhs)), margin(enc, f.rhs))
-    if isinstance(f, ir.Iff):
-        a, b = margin(enc, f.lhs), margin(enc, f.rhs)
-        return _min(_max(_neg(a), b), _max(a, _neg(b)))
-    if isinstance(f, ir.Quant):
-        raise TypeError("margin expects an expanded formula (use s3formal.lang.normal.expand)")
-    raise TypeError(f"unknown formula node {type(f).__name__}")
+    return _Margin(enc).walk(f)
 
 
 # -- normal forms as Z3 formulas -----------------------------------------------------------------------------
@@ -146,25 +162,8 @@ def _bare_norm(e: ir.Expr) -> bool:
 
 def _norm_atoms(f: ir.Formula) -> list[ir.Compare]:
     """The distinct single comparisons of a quantifier-free formula with a bare norm on one side."""
-    out: dict[ir.Compare, None] = {}
-
-    def go(g: ir.Formula) -> None:
-        if isinstance(g, ir.Compare):
-            for i, op in enumerate(g.ops):
-                a, b = g.args[i], g.args[i + 1]
-                if _bare_norm(a) or _bare_norm(b):
-                    out[ir.Compare((op,), (a, b))] = None
-        elif isinstance(g, ir.Not):
-            go(g.arg)
-        elif isinstance(g, ir.And | ir.Or):
-            for x in g.args:
-                go(x)
-        elif isinstance(g, ir.Implies | ir.Iff):
-            go(g.lhs)
-            go(g.rhs)
-
-    go(f)
-    return list(out)
+    links = (a for c in comparisons(f) for a in ir.links(c))
+    return list(dict.fromkeys(a for a in links if _bare_norm(a.args[0]) or _bare_norm(a.args[1])))
 
 
 # -- the questions ----------------------------------------------------------------------------------------

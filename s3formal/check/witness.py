@@ -11,9 +11,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from fractions import Fraction
-from typing import TypeAlias, Union
+from typing import Any, TypeAlias, Union, cast
 
 from s3formal.lang import ir
+from s3formal.lang.walk import Walker
 
 Number: TypeAlias = Union[Fraction, float]  # noqa: UP007 - a runtime alias
 Value: TypeAlias = Union[Number, list[Number]]  # noqa: UP007
@@ -35,27 +36,7 @@ def number(value: float) -> Fraction:
 
 def holds(f: ir.Formula, pt: Point, env: dict[str, Value] | None = None) -> bool | None:
     """The truth of ``f`` at ``pt``: True, False, or None when inexact arithmetic cannot decide it."""
-    env = env or {}
-    if isinstance(f, ir.BoolConst):
-        return f.value
-    if isinstance(f, ir.Compare):
-        vals = [_scalar(a, pt, env) for a in f.args]
-        return _and(_compare(op, vals[i], vals[i + 1]) for i, op in enumerate(f.ops))
-    if isinstance(f, ir.Not):
-        return _not(holds(f.arg, pt, env))
-    if isinstance(f, ir.And):
-        return _and(holds(a, pt, env) for a in f.args)
-    if isinstance(f, ir.Or):
-        return _or(holds(a, pt, env) for a in f.args)
-    if isinstance(f, ir.Implies):
-        return _or([_not(holds(f.lhs, pt, env)), holds(f.rhs, pt, env)])
-    if isinstance(f, ir.Iff):
-        a, b = holds(f.lhs, pt, env), holds(f.rhs, pt, env)
-        return None if a is None or b is None else a == b
-    if isinstance(f, ir.Quant):
-        parts = [holds(f.body, pt, {**env, f.var: el}) for el in pt.sets[f.set_name]]
-        return _and(parts) if f.universal else _or(parts)
-    raise TypeError(f"unknown formula node {type(f).__name__}")
+    return cast(bool | None, _Exact(pt).walk(f, env or {}))
 
 
 def _not(a: bool | None) -> bool | None:
@@ -81,38 +62,88 @@ def _compare(op: str, x: Number, y: Number) -> bool | None:
     return {"<=": d <= 0, "<": d < 0, ">=": d >= 0, ">": d > 0}[op]
 
 
-def _scalar(e: ir.Expr, pt: Point, env: dict[str, Value]) -> Number:
-    v = value(e, pt, env)
-    assert not isinstance(v, list)
-    return v
-
-
-def _vec(e: ir.Expr, pt: Point, env: dict[str, Value]) -> list[Number]:
-    v = value(e, pt, env)
-    return v if isinstance(v, list) else [v]
-
-
-def value(e: ir.Expr, pt: Point, env: dict[str, Value]) -> Value:  # noqa: C901 - one dispatch
+def value(e: ir.Expr, pt: Point, env: dict[str, Value]) -> Value:
     """The value of a resolved expression at ``pt`` (quantified variables from ``env``)."""
-    if isinstance(e, ir.Num):
+    return cast(Value, _Exact(pt).walk(e, env))
+
+
+Env = dict[str, Value]
+
+
+class _Exact(Walker[Any]):
+    """``walk(node, env)``: the truth of a formula or the value of an expression at ``pt``."""
+
+    def __init__(self, pt: Point) -> None:
+        self.pt = pt
+
+    # -- formulas
+    def walk_BoolConst(self, f: ir.BoolConst, env: Env) -> bool | None:
+        return f.value
+
+    def walk_Compare(self, f: ir.Compare, env: Env) -> bool | None:
+        vals = [self.scalar(a, env) for a in f.args]
+        return _and(_compare(c.ops[0], vals[i], vals[i + 1]) for i, c in enumerate(ir.links(f)))
+
+    def walk_Not(self, f: ir.Not, env: Env) -> bool | None:
+        return _not(self.walk(f.arg, env))
+
+    def walk_And(self, f: ir.And, env: Env) -> bool | None:
+        return _and(self.walk(a, env) for a in f.args)
+
+    def walk_Or(self, f: ir.Or, env: Env) -> bool | None:
+        return _or(self.walk(a, env) for a in f.args)
+
+    def walk_Implies(self, f: ir.Implies, env: Env) -> bool | None:
+        return _or([_not(self.walk(f.lhs, env)), self.walk(f.rhs, env)])
+
+    def walk_Iff(self, f: ir.Iff, env: Env) -> bool | None:
+        a, b = self.walk(f.lhs, env), self.walk(f.rhs, env)
+        return None if a is None or b is None else a == b
+
+    def walk_Quant(self, f: ir.Quant, env: Env) -> bool | None:
+        parts = [self.walk(f.body, {**env, f.var: el}) for el in self.pt.sets[f.set_name]]
+        return _and(parts) if f.universal else _or(parts)
+
+    # -- expressions
+    def scalar(self, e: ir.Expr, env: Env) -> Number:
+        v = self.walk(e, env)
+        assert not isinstance(v, list)
+        return cast(Number, v)
+
+    def vec(self, e: ir.Expr, env: Env) -> list[Number]:
+        v = self.walk(e, env)
+        return v if isinstance(v, list) else [v]
+
+    def walk_Num(self, e: ir.Num, env: Env) -> Value:
         return number(e.value)
-    if isinstance(e, ir.StateRef):
-        return pt.states[e.name]
-    if isinstance(e, ir.ObjectRef):
-        return pt.objects[e.name]
-    if isinstance(e, ir.VarRef):
+
+    def walk_StateRef(self, e: ir.StateRef, env: Env) -> Value:
+        return self.pt.states[e.name]
+
+    def walk_ObjectRef(self, e: ir.ObjectRef, env: Env) -> Value:
+        return self.pt.objects[e.name]
+
+    def walk_VarRef(self, e: ir.VarRef, env: Env) -> Value:
         return env[e.name]
-    if isinstance(e, ir.Vector):
-        return [_scalar(i, pt, env) for i in e.items]
-    if isinstance(e, ir.Index):
-        return _vec(e.base, pt, env)[e.index]
-    if isinstance(e, ir.Neg):
-        v = value(e.arg, pt, env)
+
+    def walk_ElemRef(self, e: ir.ElemRef, env: Env) -> Value:  # once a quantifier is expanded
+        return self.pt.sets[e.set_name][e.index]
+
+    def walk_Vector(self, e: ir.Vector, env: Env) -> Value:
+        return [self.scalar(i, env) for i in e.items]
+
+    def walk_Index(self, e: ir.Index, env: Env) -> Value:
+        return self.vec(e.base, env)[e.index]
+
+    def walk_Neg(self, e: ir.Neg, env: Env) -> Value:
+        v = self.walk(e.arg, env)
         return [-x for x in v] if isinstance(v, list) else -v
-    if isinstance(e, ir.Pow):
-        return _scalar(e.base, pt, env) ** e.exp
-    if isinstance(e, ir.BinOp):
-        a, b = value(e.lhs, pt, env), value(e.rhs, pt, env)
+
+    def walk_Pow(self, e: ir.Pow, env: Env) -> Value:
+        return self.scalar(e.base, env) ** e.exp
+
+    def walk_BinOp(self, e: ir.BinOp, env: Env) -> Value:
+        a, b = self.walk(e.lhs, env), self.walk(e.rhs, env)
         if e.op == "/":
             assert not isinstance(b, list)
             return [x / b for x in a] if isinstance(a, list) else a / b
@@ -126,27 +157,31 @@ def value(e: ir.Expr, pt: Point, env: dict[str, Value]) -> Value:  # noqa: C901 
             assert not isinstance(b, list)
             return [x * b for x in a]
         return [a * y for y in b] if isinstance(b, list) else a * b
-    if isinstance(e, ir.Call):
+
+    def walk_Call(self, e: ir.Call, env: Env) -> Value:
         if e.func == "abs":
-            return _abs(_scalar(e.args[0], pt, env))
+            return _abs(self.scalar(e.args[0], env))
         if e.func in ("min", "max"):
-            args = [_scalar(a, pt, env) for a in e.args]
+            args = [self.scalar(a, env) for a in e.args]
             return min(args) if e.func == "min" else max(args)
         if e.func == "dot":
-            u, v = _vec(e.args[0], pt, env), _vec(e.args[1], pt, env)
+            u, v = self.vec(e.args[0], env), self.vec(e.args[1], env)
             return sum((x * y for x, y in zip(u, v, strict=True)), Fraction(0))
         if e.func == "norm":
-            comps = [_abs(x) for x in _vec(e.args[0], pt, env)]
-            order = e.args[1] if len(e.args) > 1 else ir.Num(2.0)
-            if isinstance(order, ir.Inf) or len(comps) == 1:
-                return max(comps)
-            p = order.value if isinstance(order, ir.Num) else 2.0
-            if p == 1:
-                return sum(comps, Fraction(0))
-            if p == int(p):
-                return _root(sum((x ** int(p) for x in comps), Fraction(0)), p)
-            return _root(sum((float(x) ** p for x in comps), 0.0), p)
-    raise TypeError(f"unknown expression node {type(e).__name__}")
+            return self._norm(e, env)
+        raise TypeError(f"unknown function '{e.func}'")
+
+    def _norm(self, e: ir.Call, env: Env) -> Value:
+        comps = [_abs(x) for x in self.vec(e.args[0], env)]
+        order = e.args[1] if len(e.args) > 1 else ir.Num(2.0)
+        if isinstance(order, ir.Inf) or len(comps) == 1:
+            return max(comps)
+        p = order.value if isinstance(order, ir.Num) else 2.0
+        if p == 1:
+            return sum(comps, Fraction(0))
+        if p == int(p):
+            return _root(sum((x ** int(p) for x in comps), Fraction(0)), p)
+        return _root(sum((float(x) ** p for x in comps), 0.0), p)
 
 
 def _abs(x: Number) -> Number:

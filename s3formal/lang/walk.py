@@ -21,7 +21,7 @@ from typing import Any, ClassVar, Generic, TypeVar, cast
 from s3formal.errors import UnknownNode
 from s3formal.lang import ir
 
-__all__ = ["NODE_TYPES", "DagWalker", "Rebuild", "Walker"]
+__all__ = ["NODE_TYPES", "DagWalker", "Rebuild", "Walker", "comparisons"]
 
 R = TypeVar("R")
 
@@ -52,6 +52,10 @@ class Walker(Generic[R]):
                     raise TypeError(f"{cls.__name__}.{name}: there is no IR node {name[len(_PREFIX) :]}")
                 rules[node] = fn
         cls._rules = rules
+
+    def handles(self, node: object) -> bool:
+        """Whether this walker has a rule for ``type(node)``."""
+        return type(node) in self._rules
 
     def walk(self, node: object, *args: Any) -> R:
         """The rule of ``type(node)`` applied to ``node`` (and ``args``)."""
@@ -134,3 +138,29 @@ class Rebuild(Walker[Any]):
 
     def walk_Quant(self, f: ir.Quant) -> ir.Formula:
         return dataclasses.replace(f, body=self.formula(f.body))
+
+
+class _Comparisons(Walker[list[ir.Compare]]):
+    def walk_BoolConst(self, f: ir.BoolConst) -> list[ir.Compare]:
+        return []
+
+    def walk_Compare(self, f: ir.Compare) -> list[ir.Compare]:
+        return [f]
+
+    def walk_Not(self, f: ir.Not) -> list[ir.Compare]:
+        return self.walk(f.arg)
+
+    def walk_And(self, f: ir.And | ir.Or) -> list[ir.Compare]:
+        return [c for a in f.args for c in self.walk(a)]
+
+    walk_Or = walk_And
+
+    def walk_Implies(self, f: ir.Implies | ir.Iff) -> list[ir.Compare]:
+        return self.walk(f.lhs) + self.walk(f.rhs)
+
+    walk_Iff = walk_Implies
+
+
+def comparisons(f: ir.Formula) -> list[ir.Compare]:
+    """The comparison chains of a quantifier-free formula, left to right (a quantifier is an error)."""
+    return _Comparisons().walk(f)
