@@ -11,116 +11,31 @@ subexpressions of ``/``, ``norm``'s order and bounds are folded to numbers.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from s3formal.errors import SpecError
 from s3formal.lang import ir
+from s3formal.lang.consts import ConstFolder
 from s3formal.lang.parser import parse
+from s3formal.lang.spec import Constraint, ObjectSet, ObjectVar, Spec, StateVar
+from s3formal.lang.walk import FormulaRebuild
+
+__all__ = [
+    "Constraint",
+    "ObjectSet",
+    "ObjectVar",
+    "Spec",
+    "StateVar",
+    "check_module",
+    "load_spec",
+    "parse_spec",
+]
 
 
-@dataclass(frozen=True)
-class StateVar:
-    """A state variable read from the observation vector, with its per-component domain."""
+class _Resolver(FormulaRebuild):
+    """One walker over declarations, formulas (rebuilt resolved) and expressions (to a resolved expression
+    and its type: :meth:`typed`)."""
 
-    name: str
-    start: int
-    stop: int | None
-    lo: float
-    hi: float
-    span: ir.Span = field(compare=False)
-
-    @property
-    def type(self) -> ir.Type:
-        return ir.REAL if self.stop is None else ir.Type(self.stop - self.start)
-
-    @property
-    def size(self) -> int:
-        return 1 if self.stop is None else self.stop - self.start
-
-    @property
-    def end(self) -> int:
-        """One past the last observation index read."""
-        return self.start + self.size
-
-
-@dataclass(frozen=True)
-class ObjectVar:
-    """One object supplied at runtime (``real`` or ``vecK``)."""
-
-    name: str
-    type: ir.Type
-    lo: float
-    hi: float
-    span: ir.Span = field(compare=False)
-
-
-@dataclass(frozen=True)
-class ObjectSet:
-    """A finite set of objects; ``count is None`` means sized at runtime (``[*]``)."""
-
-    name: str
-    type: ir.Type
-    count: int | None
-    lo: float
-    hi: float
-    span: ir.Span = field(compare=False)
-
-
-@dataclass(frozen=True)
-class Constraint:
-    """A named constraint: its resolved formula, the source formula, and what it reads."""
-
-    name: str
-    formula: ir.Formula
-    source: ir.Formula
-    span: ir.Span = field(compare=False)
-    states: tuple[str, ...] = ()
-    objects: tuple[str, ...] = ()
-    sets: tuple[str, ...] = ()
-
-
-@dataclass(frozen=True)
-class Spec:
-    """A checked spec: the conjunction of its constraints over its states and objects."""
-
-    name: str
-    filename: str
-    source: str = field(repr=False, compare=False)
-    module: ir.Module = field(repr=False)
-    consts: tuple[tuple[str, float], ...]
-    states: tuple[StateVar, ...]
-    objects: tuple[ObjectVar, ...]
-    sets: tuple[ObjectSet, ...]
-    constraints: tuple[Constraint, ...]
-
-    @property
-    def obs_size(self) -> int:
-        """The least observation length the spec can read."""
-        return max((s.end for s in self.states), default=0)
-
-    def state(self, name: str) -> StateVar:
-        return next(s for s in self.states if s.name == name)
-
-    def object_set(self, name: str) -> ObjectSet:
-        return next(s for s in self.sets if s.name == name)
-
-    def constraint(self, name: str) -> Constraint:
-        for c in self.constraints:
-            if c.name == name:
-                return c
-        raise KeyError(name)
-
-    def source_line(self, line: int) -> str:
-        lines = self.source.splitlines()
-        return lines[line - 1] if 0 < line <= len(lines) else ""
-
-
-# ---------------------------------------------------------------------------------------------------------
-
-
-class _Resolver:
     def __init__(self, module: ir.Module, filename: str, text: str) -> None:
         self.module = module
         self.filename = filename
@@ -134,6 +49,8 @@ class _Resolver:
         # per-constraint bookkeeping
         self.bound: dict[str, ir.VarRef] = {}
         self.reads: dict[str, set[str]] = {}
+        self.constraints: list[Constraint] = []
+        self.folder = ConstFolder(self.consts, self.declared, self.error)
 
     def error(self, message: str, span: ir.Span) -> SpecError:
         line = self.lines[span.line - 1] if 0 < span.line <= len(self.lines) else ""
@@ -141,25 +58,13 @@ class _Resolver:
 
     # -- declarations -------------------------------------------------------------------------------------
     def run(self) -> Spec:
-        constraints: list[Constraint] = []
         for d in self.module.decls:
             span = d.span  # type: ignore[attr-defined]
             if d.name in self.declared:
                 first = self.declared[d.name]
                 raise self.error(f"'{d.name}' is already declared (line {first.line})", span)
             self.declared[d.name] = span
-            if isinstance(d, ir.ConstDecl):
-                self.consts[d.name] = self.const_value(d.expr, "a constant")
-            elif isinstance(d, ir.StateDecl):
-                self.declare_state(d)
-            elif isinstance(d, ir.ObjectDecl):
-                lo, hi = self.bounds(d.bounds)
-                self.objects[d.name] = ObjectVar(d.name, d.type, lo, hi, span)
-            elif isinstance(d, ir.ObjectSetDecl):
-                lo, hi = self.bounds(d.bounds)
-                self.sets[d.name] = ObjectSet(d.name, d.type, d.count, lo, hi, span)
-            elif isinstance(d, ir.ConstraintDecl):
-                constraints.append(self.constraint(d))
+            self.walk(d)
         return Spec(
             name=self.module.name or Path(self.filename).stem,
             filename=self.filename,
@@ -169,10 +74,24 @@ class _Resolver:
             states=tuple(self.states.values()),
             objects=tuple(self.objects.values()),
             sets=tuple(self.sets.values()),
-            constraints=tuple(constraints),
+            constraints=tuple(self.constraints),
         )
 
-    def declare_state(self, d: ir.StateDecl) -> None:
+    def walk_ConstDecl(self, d: ir.ConstDecl) -> None:
+        self.consts[d.name] = self.const_value(d.expr, "a constant")
+
+    def walk_ObjectDecl(self, d: ir.ObjectDecl) -> None:
+        lo, hi = self.bounds(d.bounds)
+        self.objects[d.name] = ObjectVar(d.name, d.type, lo, hi, d.span)
+
+    def walk_ObjectSetDecl(self, d: ir.ObjectSetDecl) -> None:
+        lo, hi = self.bounds(d.bounds)
+        self.sets[d.name] = ObjectSet(d.name, d.type, d.count, lo, hi, d.span)
+
+    def walk_ConstraintDecl(self, d: ir.ConstraintDecl) -> None:
+        self.constraints.append(self.constraint(d))
+
+    def walk_StateDecl(self, d: ir.StateDecl) -> None:
         lo, hi = self.bounds(d.bounds)
         var = StateVar(d.name, d.start, d.stop, lo, hi, d.span)
         for other in self.states.values():
@@ -195,73 +114,7 @@ class _Resolver:
     # -- constant expressions -----------------------------------------------------------------------------
     def const_value(self, e: ir.Expr, what: str, allow_inf: bool = False) -> float:
         """The value of a constant expression (numbers and earlier constants only)."""
-        if allow_inf and isinstance(e, ir.Inf):
-            return math.inf
-        if allow_inf and isinstance(e, ir.Neg) and isinstance(e.arg, ir.Inf):
-            return -math.inf
-        value = self.fold(e, what)
-        if not math.isfinite(value):
-            raise self.error(f"{what} must be a finite number, but this evaluates to {value}", e.span)  # type: ignore[attr-defined]
-        return value
-
-    def fold(self, e: ir.Expr, what: str) -> float:
-        span = e.span  # type: ignore[attr-defined]
-        if isinstance(e, ir.Num):
-            return e.value
-        if isinstance(e, ir.Name):
-            if e.id in self.consts:
-                return self.consts[e.id]
-            if e.id in self.declared:
-                raise self.error(f"{what} may use only numbers and constants, not '{e.id}'", span)
-            raise self.error(f"unknown name '{e.id}' (constants must be declared before use)", span)
-        if isinstance(e, ir.Inf):
-            raise self.error("'inf' may only be used as a norm order or a domain bound", span)
-        if isinstance(e, ir.Neg):
-            return -self.fold(e.arg, what)
-        if isinstance(e, ir.Pow):
-            return self.checked(lambda: self.fold(e.base, what) ** e.exp, span)
-        if isinstance(e, ir.BinOp):
-            a, b = self.fold(e.lhs, what), self.fold(e.rhs, what)
-            if e.op == "/" and b == 0:
-                raise self.error("division by zero", e.rhs.span)  # type: ignore[attr-defined]
-            ops: dict[str, Callable[[], float]] = {
-                "+": lambda: a + b,
-                "-": lambda: a - b,
-                "*": lambda: a * b,
-                "/": lambda: a / b,
-            }
-            return self.checked(ops[e.op], span)
-        if isinstance(e, ir.Call) and e.func in ("abs", "min", "max", "norm"):
-            if e.func in ("abs", "norm") and len(e.args) >= 1:
-                return abs(self.fold(e.args[0], what))
-            if e.func in ("min", "max") and len(e.args) >= 2:
-                vals = [self.fold(a, what) for a in e.args]
-                return min(vals) if e.func == "min" else max(vals)
-        raise self.error(f"{what} must be a constant real expression", span)
-
-    def checked(self, f: Callable[[], float], span: ir.Span) -> float:
-        try:
-            value = f()
-        except (OverflowError, ZeroDivisionError):
-            value = math.inf
-        if isinstance(value, complex) or not math.isfinite(value):
-            raise self.error("constant expression overflows", span)
-        return value
-
-    def is_constant(self, e: ir.Expr) -> bool:
-        if isinstance(e, ir.Num):
-            return True
-        if isinstance(e, ir.Name):
-            return e.id in self.consts
-        if isinstance(e, ir.Neg):
-            return self.is_constant(e.arg)
-        if isinstance(e, ir.Pow):
-            return self.is_constant(e.base)
-        if isinstance(e, ir.BinOp):
-            return self.is_constant(e.lhs) and self.is_constant(e.rhs)
-        if isinstance(e, ir.Call) and e.func in ("abs", "min", "max"):
-            return all(self.is_constant(a) for a in e.args)
-        return False
+        return self.folder.value(e, what, allow_inf)
 
     # -- constraints --------------------------------------------------------------------------------------
     def constraint(self, d: ir.ConstraintDecl) -> Constraint:
@@ -282,32 +135,16 @@ class _Resolver:
             ordered(self.reads["sets"], self.sets),  # type: ignore[arg-type]
         )
 
-    def formula(self, f: ir.Formula) -> ir.Formula:
-        if isinstance(f, ir.BoolConst):
-            return f
-        if isinstance(f, ir.Compare):
-            args = []
-            for a in f.args:
-                r, t = self.expr(a)
-                if not t.is_real:
-                    raise self.error(f"comparisons are between reals, but this is a {t}", a.span)  # type: ignore[attr-defined]
-                args.append(r)
-            return ir.Compare(f.ops, tuple(args), f.span)
-        if isinstance(f, ir.Not):
-            return ir.Not(self.formula(f.arg), f.span)
-        if isinstance(f, ir.And):
-            return ir.And(tuple(self.formula(a) for a in f.args), f.span)
-        if isinstance(f, ir.Or):
-            return ir.Or(tuple(self.formula(a) for a in f.args), f.span)
-        if isinstance(f, ir.Implies):
-            return ir.Implies(self.formula(f.lhs), self.formula(f.rhs), f.span)
-        if isinstance(f, ir.Iff):
-            return ir.Iff(self.formula(f.lhs), self.formula(f.rhs), f.span)
-        if isinstance(f, ir.Quant):
-            return self.quantifier(f)
-        raise TypeError(f"unknown formula node {type(f).__name__}")
+    def walk_Compare(self, f: ir.Compare) -> ir.Formula:
+        args = []
+        for a in f.args:
+            r, t = self.typed(a)
+            if not t.is_real:
+                raise self.error(f"comparisons are between reals, but this is a {t}", a.span)  # type: ignore[attr-defined]
+            args.append(r)
+        return ir.Compare(f.ops, tuple(args), f.span)
 
-    def quantifier(self, f: ir.Quant) -> ir.Formula:
+    def walk_Quant(self, f: ir.Quant) -> ir.Formula:
         var_span = f.var_span if f.var_span.line else f.span
         set_span = f.set_span if f.set_span.line else f.span
         if f.var in self.declared:
@@ -328,44 +165,43 @@ class _Resolver:
             del self.bound[f.var]
         return ir.Quant(f.universal, f.var, f.set_name, body, f.span, f.var_span, f.set_span)
 
-    def expr(self, e: ir.Expr) -> tuple[ir.Expr, ir.Type]:  # noqa: C901 - one dispatch over node types
-        span: ir.Span = e.span  # type: ignore[attr-defined]
-        if isinstance(e, ir.Num):
-            return e, ir.REAL
-        if isinstance(e, ir.Inf):
-            raise self.error("'inf' may only be used as a norm order or a domain bound", span)
-        if isinstance(e, ir.Name):
-            return self.name(e)
-        if isinstance(e, ir.Vector):
-            items = []
-            for item in e.items:
-                r, t = self.expr(item)
-                if not t.is_real:
-                    raise self.error(f"vector components must be reals, but this is a {t}", item.span)  # type: ignore[attr-defined]
-                items.append(r)
-            return ir.Vector(tuple(items), span), ir.Type(len(items))
-        if isinstance(e, ir.Index):
-            base, t = self.expr(e.base)
-            if t.is_real:
-                raise self.error("only a vector can be indexed, but this is a real", span)
-            if e.index >= t.dim:
-                raise self.error(f"index {e.index} is out of range for a {t} (indices 0..{t.dim - 1})", span)
-            return ir.Index(base, e.index, span), ir.REAL
-        if isinstance(e, ir.Neg):
-            arg, t = self.expr(e.arg)
-            return ir.Neg(arg, span), t
-        if isinstance(e, ir.Pow):
-            base, t = self.expr(e.base)
-            if not t.is_real:
-                raise self.error(f"'^' applies to reals, but the base is a {t}", span)
-            return ir.Pow(base, e.exp, span), t
-        if isinstance(e, ir.BinOp):
-            return self.binop(e)
-        if isinstance(e, ir.Call):
-            return self.call(e)
-        raise TypeError(f"unknown expression node {type(e).__name__}")
+    def typed(self, e: ir.Expr) -> tuple[ir.Expr, ir.Type]:
+        return self.walk(e)  # type: ignore[no-any-return]
 
-    def name(self, e: ir.Name) -> tuple[ir.Expr, ir.Type]:
+    def walk_Num(self, e: ir.Num) -> tuple[ir.Expr, ir.Type]:
+        return e, ir.REAL
+
+    def walk_Inf(self, e: ir.Inf) -> tuple[ir.Expr, ir.Type]:
+        raise self.error("'inf' may only be used as a norm order or a domain bound", e.span)
+
+    def walk_Vector(self, e: ir.Vector) -> tuple[ir.Expr, ir.Type]:
+        items = []
+        for item in e.items:
+            r, t = self.typed(item)
+            if not t.is_real:
+                raise self.error(f"vector components must be reals, but this is a {t}", item.span)  # type: ignore[attr-defined]
+            items.append(r)
+        return ir.Vector(tuple(items), e.span), ir.Type(len(items))
+
+    def walk_Index(self, e: ir.Index) -> tuple[ir.Expr, ir.Type]:
+        base, t = self.typed(e.base)
+        if t.is_real:
+            raise self.error("only a vector can be indexed, but this is a real", e.span)
+        if e.index >= t.dim:
+            raise self.error(f"index {e.index} is out of range for a {t} (indices 0..{t.dim - 1})", e.span)
+        return ir.Index(base, e.index, e.span), ir.REAL
+
+    def walk_Neg(self, e: ir.Neg) -> tuple[ir.Expr, ir.Type]:
+        arg, t = self.typed(e.arg)
+        return ir.Neg(arg, e.span), t
+
+    def walk_Pow(self, e: ir.Pow) -> tuple[ir.Expr, ir.Type]:
+        base, t = self.typed(e.base)
+        if not t.is_real:
+            raise self.error(f"'^' applies to reals, but the base is a {t}", e.span)
+        return ir.Pow(base, e.exp, e.span), t
+
+    def walk_Name(self, e: ir.Name) -> tuple[ir.Expr, ir.Type]:
         if e.id in self.bound:
             ref = self.bound[e.id]
             return ir.VarRef(ref.name, ref.set_name, ref.dim, e.span), ir.Type(ref.dim)
@@ -387,16 +223,16 @@ class _Resolver:
             raise self.error(f"'{e.id}' is a constraint, not a value", e.span)
         raise self.error(f"unknown name '{e.id}'", e.span)
 
-    def binop(self, e: ir.BinOp) -> tuple[ir.Expr, ir.Type]:
-        lhs, lt = self.expr(e.lhs)
+    def walk_BinOp(self, e: ir.BinOp) -> tuple[ir.Expr, ir.Type]:
+        lhs, lt = self.typed(e.lhs)
         if e.op == "/":
-            if not self.is_constant(e.rhs):
+            if not self.folder.is_constant(e.rhs):
                 raise self.error("the divisor of '/' must be a constant expression", e.rhs.span)  # type: ignore[attr-defined]
-            value = self.fold(e.rhs, "a divisor")
+            value = self.folder.walk(e.rhs, "a divisor")
             if value == 0:
                 raise self.error("division by zero", e.rhs.span)  # type: ignore[attr-defined]
             return ir.BinOp("/", lhs, ir.Num(value, False, e.rhs.span), e.span), lt  # type: ignore[attr-defined]
-        rhs, rt = self.expr(e.rhs)
+        rhs, rt = self.typed(e.rhs)
         if e.op in "+-":
             if lt != rt:
                 raise self.error(f"'{e.op}' needs operands of the same type, but got {lt} and {rt}", e.span)
@@ -406,12 +242,12 @@ class _Resolver:
             raise self.error(f"cannot multiply a {lt} by a {rt}; use dot(u, v) for the inner product", e.span)
         return ir.BinOp("*", lhs, rhs, e.span), rt if lt.is_real else lt
 
-    def call(self, e: ir.Call) -> tuple[ir.Expr, ir.Type]:
+    def walk_Call(self, e: ir.Call) -> tuple[ir.Expr, ir.Type]:
         f, n = e.func, len(e.args)
         if f == "norm":
             if n not in (1, 2):
                 raise self.error(f"norm takes a vector and an optional order p, got {n} arguments", e.span)
-            arg, _ = self.expr(e.args[0])
+            arg, _ = self.typed(e.args[0])
             p = 2.0
             if n == 2:
                 p = self.const_value(e.args[1], "a norm order", allow_inf=True)
@@ -419,7 +255,7 @@ class _Resolver:
                     raise self.error(f"the order of a norm must be >= 1 or inf, got {p:g}", e.args[1].span)  # type: ignore[attr-defined]
             order: ir.Expr = ir.Inf(getattr(e.args[-1], "span", e.span)) if math.isinf(p) else ir.Num(p)
             return ir.Call("norm", (arg, order), e.span), ir.REAL
-        resolved = [self.expr(a) for a in e.args]
+        resolved = [self.typed(a) for a in e.args]
         if f == "abs":
             if n != 1:
                 raise self.error(f"abs takes one argument, got {n}", e.span)

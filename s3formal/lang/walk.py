@@ -9,7 +9,8 @@ subclass inherits and overrides rules like any methods. Extra positional argumen
 
 :class:`DagWalker` memoises on the node's identity (and the extra arguments), so that a shared subformula is
 visited once and stays shared in the result. :class:`Rebuild` is the identity transformer over expressions
-and formulas: subclass it and override the rules of the nodes to change (a substitution, an expansion).
+and formulas (:class:`FormulaRebuild` over the connectives only): subclass it and override the rules of the
+nodes to change (a substitution, an expansion).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Any, ClassVar, Generic, TypeVar, cast
 from s3formal.errors import UnknownNode
 from s3formal.lang import ir
 
-__all__ = ["NODE_TYPES", "DagWalker", "Rebuild", "Walker", "comparisons"]
+__all__ = ["NODE_TYPES", "DagWalker", "FormulaRebuild", "Rebuild", "Walker", "comparisons"]
 
 R = TypeVar("R")
 
@@ -82,7 +83,37 @@ class DagWalker(Walker[R]):
         return out
 
 
-class Rebuild(Walker[Any]):
+class FormulaRebuild(Walker[Any]):
+    """The identity on the connectives: ``true``/``false`` kept, ``not and or -> <->`` and quantifiers
+    rebuilt from their rebuilt arguments (spans kept). It has no rule for comparisons: a subclass says
+    what becomes of them (:class:`Rebuild` rebuilds them, the resolver resolves them)."""
+
+    def formula(self, f: ir.Formula) -> ir.Formula:
+        return cast(ir.Formula, self.walk(f))
+
+    def walk_BoolConst(self, f: ir.BoolConst) -> ir.Formula:
+        return f
+
+    def walk_Not(self, f: ir.Not) -> ir.Formula:
+        return ir.Not(self.formula(f.arg), f.span)
+
+    def walk_And(self, f: ir.And) -> ir.Formula:
+        return ir.And(tuple(self.formula(a) for a in f.args), f.span)
+
+    def walk_Or(self, f: ir.Or) -> ir.Formula:
+        return ir.Or(tuple(self.formula(a) for a in f.args), f.span)
+
+    def walk_Implies(self, f: ir.Implies) -> ir.Formula:
+        return ir.Implies(self.formula(f.lhs), self.formula(f.rhs), f.span)
+
+    def walk_Iff(self, f: ir.Iff) -> ir.Formula:
+        return ir.Iff(self.formula(f.lhs), self.formula(f.rhs), f.span)
+
+    def walk_Quant(self, f: ir.Quant) -> ir.Formula:
+        return dataclasses.replace(f, body=self.formula(f.body))
+
+
+class Rebuild(FormulaRebuild):
     """The identity transformer: every expression and formula node rebuilt from its rebuilt children.
 
     Leaves are returned as they are; spans are kept. Subclasses override the rules they change.
@@ -91,14 +122,10 @@ class Rebuild(Walker[Any]):
     def expr(self, e: ir.Expr) -> ir.Expr:
         return cast(ir.Expr, self.walk(e))
 
-    def formula(self, f: ir.Formula) -> ir.Formula:
-        return cast(ir.Formula, self.walk(f))
-
     def _leaf(self, e: Any) -> Any:
         return e
 
     walk_Num = walk_Inf = walk_Name = walk_StateRef = walk_ObjectRef = walk_VarRef = walk_ElemRef = _leaf
-    walk_BoolConst = _leaf
 
     def walk_Vector(self, e: ir.Vector) -> ir.Expr:
         return ir.Vector(tuple(self.expr(x) for x in e.items), e.span)
@@ -120,24 +147,6 @@ class Rebuild(Walker[Any]):
 
     def walk_Compare(self, f: ir.Compare) -> ir.Formula:
         return ir.Compare(f.ops, tuple(self.expr(a) for a in f.args), f.span)
-
-    def walk_Not(self, f: ir.Not) -> ir.Formula:
-        return ir.Not(self.formula(f.arg), f.span)
-
-    def walk_And(self, f: ir.And) -> ir.Formula:
-        return ir.And(tuple(self.formula(a) for a in f.args), f.span)
-
-    def walk_Or(self, f: ir.Or) -> ir.Formula:
-        return ir.Or(tuple(self.formula(a) for a in f.args), f.span)
-
-    def walk_Implies(self, f: ir.Implies) -> ir.Formula:
-        return ir.Implies(self.formula(f.lhs), self.formula(f.rhs), f.span)
-
-    def walk_Iff(self, f: ir.Iff) -> ir.Formula:
-        return ir.Iff(self.formula(f.lhs), self.formula(f.rhs), f.span)
-
-    def walk_Quant(self, f: ir.Quant) -> ir.Formula:
-        return dataclasses.replace(f, body=self.formula(f.body))
 
 
 class _Comparisons(Walker[list[ir.Compare]]):
