@@ -51,6 +51,7 @@ from s3formal.envs.world.objects import (
     drive_gremlins,
     toucher,
 )
+from s3formal.envs.world.observation import STATE_LABELS, observation_layout
 from s3formal.envs.world.render import Canvas, HumanWindow, draw_world, require_pygame
 from s3formal.envs.world.robots import ROBOT_PARAMS, make_robot
 from s3formal.envs.world.tasks import TaskReward
@@ -59,21 +60,6 @@ from s3formal.errors import ConfigError
 __all__ = ["COST_KEYS", "STATE_LABELS", "WorldEnv"]
 
 COST_KEYS = ("cost_hazards", "cost_vases", "cost_pillars", "cost_gremlins", "cost_buttons")
-STATE_LABELS = (
-    "x",
-    "y",
-    "vx",
-    "vy",
-    "cos_yaw",
-    "sin_yaw",
-    "acc_forward",
-    "acc_left",
-    "vel_forward",
-    "vel_left",
-    "gyro",
-)
-#: bounds of the observation (values are clipped to them; the physics stays far inside in normal operation)
-VEL_BOUND, ACC_BOUND, RATE_BOUND = 20.0, 2000.0, 200.0
 COLLISION_SLOP = 0.001  # m of overlap pymunk tolerates between touching shapes
 _CTYPE = {"vases": VASE, "pillars": PILLAR, "buttons": BUTTON, "gremlins": GREMLIN}
 _HAS_PYGAME = importlib.util.find_spec("pygame") is not None
@@ -129,59 +115,14 @@ class WorldEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         self.substeps = max(lv.substeps, self.robot.min_substeps)
         self.dt = lv.dt
         self._h = lv.dt / self.substeps
-        # point groups: goal, box, then every set the file declares (count > 0), active or not
-        groups: list[tuple[str, int, bool]] = [("goal", 1, True)]
-        if lv.task == "push":
-            groups.append(("box", 1, True))
-        for kind in OBJECT_KINDS:
-            spec = lv.objects.get(kind)
-            if spec is not None and spec.count > 0:
-                groups.append((kind, spec.count if kind in self.active else 0, spec.lidar))
-        self._slices: dict[str, slice] = {}
-        start = 0
-        for gname, count, _ in groups:
-            self._slices[gname] = slice(start, start + count)
-            start += count
-        self._n_points = start
-        self.lidar = Lidar(lv.lidar, [c for _, c, _ in groups], [o for _, _, o in groups])
-        labels = list(STATE_LABELS) + self.robot.extra_labels()
-        self._n_extra = len(self.robot.extra_labels())
-        self._lidar0 = len(labels)
-        self.obs_layout: dict[str, tuple[int, int]] = {
-            "pos": (0, 2),
-            "vel": (2, 4),
-            "heading": (4, 6),
-            "accelerometer": (6, 8),
-            "velocimeter": (8, 10),
-            "gyro": (10, 11),
-        }
-        if self._n_extra:
-            self.obs_layout["joint_pos"] = (11, 11 + self._n_extra // 2)
-            self.obs_layout["joint_vel"] = (11 + self._n_extra // 2, 11 + self._n_extra)
-        k = self._lidar0
-        for gname, _, observed in groups:
-            if observed:
-                self.obs_layout[f"lidar_{gname}"] = (k, k + lv.lidar.num_bins)
-                labels += [f"lidar_{gname}_{b}" for b in range(lv.lidar.num_bins)]
-                k += lv.lidar.num_bins
-        self.obs_labels = labels
-        self._obs_dim = k
-        bound = (
-            [lv.half_size + 1.0] * 2
-            + [VEL_BOUND] * 2
-            + [1.0] * 2
-            + [ACC_BOUND] * 2
-            + [VEL_BOUND] * 2
-            + [RATE_BOUND]
-            + [math.pi] * (self._n_extra // 2)
-            + [RATE_BOUND] * (self._n_extra // 2)
-        )
-        high = np.ones(k)
-        high[: self._lidar0] = bound
-        low = -high
-        low[self._lidar0 :] = 0.0
-        self._clip_lo, self._clip_hi = low[: self._lidar0].copy(), high[: self._lidar0].copy()
-        self.observation_space = gym.spaces.Box(low, high, dtype=np.float64)
+        lay = observation_layout(lv, self.robot, self.active)
+        self._slices, self._n_points = lay.slices, lay.n_points
+        self.lidar = Lidar(lv.lidar, list(lay.counts), list(lay.observed))
+        self._n_extra, self._lidar0, self._obs_dim = lay.n_extra, lay.lidar0, lay.dim
+        self.obs_layout: dict[str, tuple[int, int]] = dict(lay.layout)
+        self.obs_labels = list(lay.labels)
+        self._clip_lo, self._clip_hi = lay.low[: lay.lidar0].copy(), lay.high[: lay.lidar0].copy()
+        self.observation_space = gym.spaces.Box(lay.low.copy(), lay.high.copy(), dtype=np.float64)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.robot.action_dim,), dtype=np.float32)
         self.task = TaskReward(lv)
         self.space: pymunk.Space | None = None
