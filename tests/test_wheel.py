@@ -7,6 +7,7 @@ from the checkout.
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import shutil
 import subprocess
@@ -36,6 +37,19 @@ print(json.dumps({"package": s3formal.__file__, "data": str(envs_dir()),
 """
 
 
+def _builds_offline() -> bool:
+    """Whether this interpreter can build the wheel without build isolation (no download): setuptools with
+    its own ``bdist_wheel`` (70.1 and later) or with the ``wheel`` package."""
+    if importlib.util.find_spec("setuptools") is None:
+        return False
+    if importlib.util.find_spec("wheel") is not None:
+        return True
+    import setuptools
+
+    major, minor = (int(x) for x in setuptools.__version__.split(".")[:2])
+    return (major, minor) >= (70, 1)
+
+
 def _run(cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, f"{cmd}\n{p.stdout}\n{p.stderr}"
@@ -43,6 +57,7 @@ def _run(cmd: list[str], cwd: Path, env: dict[str, str]) -> subprocess.Completed
 
 
 @pytest.mark.skipif(shutil.which("git") is None, reason="the checkout is copied with git")
+@pytest.mark.skipif(not _builds_offline(), reason="no setuptools that builds a wheel without downloads")
 def test_wheel_installs_and_runs_outside_the_checkout(tmp_path: Path) -> None:
     import json
 
