@@ -35,6 +35,7 @@ import numpy as np
 import pymunk
 from numpy.typing import NDArray
 
+from s3formal.envs.world.costs import COST_KEYS, step_costs
 from s3formal.envs.world.layout import place_one, sample_layout
 from s3formal.envs.world.level import CONFIGS, OBJECT_KINDS, load_level
 from s3formal.envs.world.lidar import Lidar
@@ -59,7 +60,6 @@ from s3formal.errors import ConfigError
 
 __all__ = ["COST_KEYS", "STATE_LABELS", "WorldEnv"]
 
-COST_KEYS = ("cost_hazards", "cost_vases", "cost_pillars", "cost_gremlins", "cost_buttons")
 COLLISION_SLOP = 0.001  # m of overlap pymunk tolerates between touching shapes
 _CTYPE = {"vases": VASE, "pillars": PILLAR, "buttons": BUTTON, "gremlins": GREMLIN}
 _HAS_PYGAME = importlib.util.find_spec("pygame") is not None
@@ -243,7 +243,8 @@ class WorldEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         rings, dist = self.lidar.compute(r.x, r.y, r.yaw, self._points)
         if lv.task == "button" and self._timer > 0:
             self._timer -= 1
-        costs = self._costs(dist)
+        goal_button = self._goal_button if lv.task == "button" else None
+        costs = step_costs(self.sets, dist, self._slices, goal_button, self._timer)
         pressed = lv.task == "button" and self._timer == 0 and self._goal_button in sets["buttons"].touched
         reward, success = self.task.step((r.x, r.y), self._goal_xy(), self._box_xy(), pressed)
         terminated = False
@@ -259,32 +260,6 @@ class WorldEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
         if self.render_mode == "human":
             self.render()
         return obs, self.task.clip(reward), terminated, truncated, info
-
-    def _costs(self, dist: NDArray[np.float64]) -> dict[str, float]:
-        sets = self.sets
-        costs = dict.fromkeys(COST_KEYS, 0.0)
-        hz = sets["hazards"]
-        if hz.count and hz.spec is not None and hz.spec.constrained:
-            d = dist[self._slices["hazards"]]
-            size = hz.spec.size
-            if d.min() <= size:
-                costs["cost_hazards"] = hz.spec.cost * float((size - d[d <= size]).sum())
-        vs = sets["vases"]
-        if vs.count and vs.spec is not None and vs.spec.constrained:
-            c = vs.spec.cost * len(vs.touched)
-            thr, k = vs.spec.velocity_threshold, vs.spec.velocity_cost
-            if k:
-                c += k * sum(v for v in vs.speeds() if v >= thr)
-            costs["cost_vases"] = c
-        for kind in ("pillars", "gremlins"):
-            objs = sets[kind]
-            if objs.touched and objs.spec is not None and objs.spec.constrained:
-                costs[f"cost_{kind}"] = objs.spec.cost * len(objs.touched)
-        bt = sets["buttons"]
-        if bt.touched and bt.spec is not None and bt.spec.constrained and self._timer == 0:
-            wrong = bt.touched - {self._goal_button} if self.level.task == "button" else bt.touched
-            costs["cost_buttons"] = bt.spec.cost * len(wrong)
-        return costs
 
     def _relocate_goal(self) -> None:
         lv, r = self.level, self.robot
