@@ -19,6 +19,12 @@ from s3formal.lang.resolve import parse_spec
 from s3formal.lang.walk import DagWalker, Rebuild, Walker, comparisons
 from tests.strategies import formula, spec_text
 
+_PT = witness.Point(
+    states={"x": Fraction(1, 2), "y": Fraction(-3, 4), "p": [Fraction(1), Fraction(-1, 4)]},
+    objects={"g": [Fraction(0), Fraction(3, 2)]},
+    sets={"H": [[Fraction(1, 4), Fraction(j)] for j in range(3)], "K": [[Fraction(-1), Fraction(1, 2)]] * 2},
+)
+
 
 @dataclass(frozen=True)
 class Alien(ir.Expr):
@@ -95,18 +101,23 @@ def test_rebuild_is_the_identity(f: ir.Formula) -> None:
 @settings(max_examples=60, deadline=None)
 @given(formula(depth=2))
 def test_a_chain_holds_exactly_when_its_links_do(f: ir.Formula) -> None:
-    """Over the expanded formula's chains, ``ir.links`` and the exact evaluator (sets of two elements)."""
+    """Over the expanded formula's chains, ``ir.links`` and the exact evaluator."""
     spec = parse_spec(spec_text(f))
-    g = expand(spec.constraints[0].formula, {"H": 2, "K": 2}, {"H": 2, "K": 2})
-    pt = witness.Point(
-        states={"x": Fraction(1, 2), "y": Fraction(-3, 4), "p": [Fraction(1), Fraction(-1, 4)]},
-        objects={"g": [Fraction(0), Fraction(3, 2)]},
-        sets={s: [[Fraction(1, 4), Fraction(j)] for j in range(2)] for s in ("H", "K")},
-    )
-
+    g = expand(spec.constraints[0].formula, {"H": 3, "K": 2}, {"H": 2, "K": 2})
     for chain in comparisons(g):
         parts = ir.links(chain)
         assert len(parts) == len(chain.ops) and all(len(p.ops) == 1 for p in parts)
         assert all(p.span == chain.span for p in parts)
-        truths = [witness.holds(p, pt) for p in parts]
-        assert witness.holds(chain, pt) == (None if None in truths and False not in truths else all(truths))
+        truths = [witness.holds(p, _PT) for p in parts]
+        assert witness.holds(chain, _PT) == (None if None in truths and False not in truths else all(truths))
+
+
+@settings(max_examples=80, deadline=None)
+@given(formula(depth=3))
+def test_expansion_and_nnf_keep_the_exact_truth(f: ir.Formula) -> None:
+    """``expand`` (through ``substitute``) and ``nnf`` are walkers that keep the truth at every point."""
+    g = parse_spec(spec_text(f)).constraints[0].formula
+    truth = witness.holds(g, _PT)
+    e = expand(g, {"H": 3, "K": 2}, {"H": 2, "K": 2})
+    assert witness.holds(e, _PT) == truth
+    assert witness.holds(nnf(g), _PT) == truth and witness.holds(nnf(e), _PT) == truth
