@@ -121,3 +121,12 @@ def test_expansion_and_nnf_keep_the_exact_truth(f: ir.Formula) -> None:
     e = expand(g, {"H": 3, "K": 2}, {"H": 2, "K": 2})
     assert witness.holds(e, _PT) == truth
     assert witness.holds(nnf(g), _PT) == truth and witness.holds(nnf(e), _PT) == truth
+
+
+def test_children_of_an_unknown_node_is_an_error() -> None:
+    assert ir.children(ir.BinOp("+", ir.Num(1.0), ir.Num(2.0))) == (ir.Num(1.0), ir.Num(2.0))
+    assert ir.children(ir.StateRef("x", 0, None)) == ()
+    with pytest.raises(UnknownNode):
+        ir.children(Alien())
+    with pytest.raises(UnknownNode):
+        ir.is_ground(ir.Neg(Alien()))

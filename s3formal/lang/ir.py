@@ -9,7 +9,11 @@ over the same nodes. Algorithms over the IR are walkers dispatched on the node t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
+
+from s3formal.errors import UnknownNode
 
 
 @dataclass(frozen=True)
@@ -334,21 +338,24 @@ def links(c: Compare) -> tuple[Compare, ...]:
     return tuple(Compare((op,), (c.args[i], c.args[i + 1]), c.span) for i, op in enumerate(c.ops))
 
 
+_NONE: tuple[Expr, ...] = ()
+_CHILDREN: dict[type, Callable[[Any], tuple[Expr, ...]]] = {
+    **dict.fromkeys((Num, Inf, Name, StateRef, ObjectRef, VarRef, ElemRef), lambda e: _NONE),
+    Vector: lambda e: e.items,
+    Index: lambda e: (e.base,),
+    Neg: lambda e: (e.arg,),
+    Pow: lambda e: (e.base,),
+    BinOp: lambda e: (e.lhs, e.rhs),
+    Call: lambda e: e.args,
+}
+
+
 def children(e: Expr) -> tuple[Expr, ...]:
-    """The sub-expressions of ``e`` (none for numbers and references)."""
-    if isinstance(e, Vector):
-        return e.items
-    if isinstance(e, Index):
-        return (e.base,)
-    if isinstance(e, Neg):
-        return (e.arg,)
-    if isinstance(e, Pow):
-        return (e.base,)
-    if isinstance(e, BinOp):
-        return (e.lhs, e.rhs)
-    if isinstance(e, Call):
-        return e.args
-    return ()
+    """The sub-expressions of ``e`` (none for numbers and references); not an expression node is an error."""
+    get = _CHILDREN.get(type(e))
+    if get is None:
+        raise UnknownNode(f"children: {type(e).__name__} is not an expression node")
+    return get(e)
 
 
 def is_ground(e: Expr) -> bool:
