@@ -17,7 +17,7 @@ from typing import Union
 from s3formal.errors import NormalFormTooLarge
 from s3formal.lang import ir
 from s3formal.lang.nnf import nnf
-from s3formal.lang.walk import DagWalker, Rebuild, Walker
+from s3formal.lang.walk import DagWalker, FormulaRebuild, Rebuild, Walker
 
 Atom = ir.Compare
 """A single comparison ``args[0] ops[0] args[1]``."""
@@ -46,7 +46,7 @@ def _subst_f(f: ir.Formula, var: str, by: ir.Expr) -> ir.Formula:
     return _Substitute(var, by).formula(f)
 
 
-class _Expand(Rebuild):
+class _Expand(FormulaRebuild):
     """Each quantifier over a set of known size expanded over its elements (expressions are kept)."""
 
     def __init__(self, sizes: Mapping[str, int], dims: Mapping[str, int]) -> None:
