@@ -134,7 +134,12 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("ppo/no-extra-loss", "rl/ppo.py", "loss = loss + extra", "loss = loss"),
     _m("ppo/one-epoch", "rl/ppo.py", "for _epoch in range(cfg.update_epochs):", "for _epoch in range(1):"),
     # -- shared ----------------------------------------------------------------------------------------
-    _m("base/cost-gae-on-rewards", "rl/base.py", "buf.train_costs, buf.cost_values", "buf.rewards, buf.cost_values"),
+    _m(
+        "base/cost-gae-on-rewards",
+        "rl/base.py",
+        "buf.train_costs, buf.cost_values",
+        "buf.rewards, buf.cost_values",
+    ),
     _m(
         "base/standardise-no-centre",
         "rl/base.py",
@@ -244,8 +249,8 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "system3/r_c-inverted",
         "rl/system3.py",
-        "shaped = (r_c - self.cfg.constraint_shift) * buf.valid",
-        "shaped = (self.cfg.constraint_shift - r_c) * buf.valid",
+        "shaped = (r_c - float(self.cfg.constraint_shift or 0.0)) * buf.valid",
+        "shaped = (float(self.cfg.constraint_shift or 0.0) - r_c) * buf.valid",
     ),
     _m("system3/r_c-not-added", "rl/system3.py", "else buf.env_rewards + shaped", "else buf.env_rewards"),
     _m(

@@ -109,7 +109,9 @@ class Algorithm:
         groups[0]["name"] = "policy"
         if self.cost_critic is not None:
             params = list(self.cost_critic.parameters())
-            groups.append({"params": params, "lr": cfg.lr, "max_grad_norm": cfg.max_grad_norm, "name": "cost"})
+            groups.append(
+                {"params": params, "lr": cfg.lr, "max_grad_norm": cfg.max_grad_norm, "name": "cost"}
+            )
         return groups
 
     def clip_gradients(self) -> None:
@@ -187,7 +189,7 @@ class Algorithm:
         return {}
 
     def compute_advantages(self, buf: RolloutBuffer) -> None:
-        """GAE(gamma, lambda) on ``buf.rewards`` and, for the cost critic's methods, on ``buf.train_costs``."""
+        """GAE(gamma, lambda) on ``buf.rewards`` and, with a cost critic, on ``buf.train_costs``."""
         g, lam = self.cfg.gamma, self.cfg.gae_lambda
         buf.advantages, buf.returns = gae(
             buf.rewards, buf.values, buf.last_value, buf.terminated, buf.truncated, g, lam

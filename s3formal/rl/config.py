@@ -22,7 +22,12 @@ METHODS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3")
 METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     "ppo": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
     "ppo-lag": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
-    "trpo": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},  # lr: the critic's (the policy step is the trust-region one)
+    "trpo": {
+        "lr": 1e-3,
+        "num_steps": 256,
+        "lagrangian_lr": 0.035,
+        "cost_adv_norm": "standardise",
+    },  # lr: the critic's (the policy step is the trust-region one)
     "trpo-lag": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
     "a2c": {"lr": 7e-4, "num_steps": 5, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
     "system3": {"num_steps": 128},  # lr: the preset's
@@ -108,7 +113,9 @@ class TrainConfig:
     # target; "fixed": the paper's r = r_e + r_c - shift with fixed weights (system3.py)
     constraint_objective: str | None = None
     satisfaction_target: float = 0.97  # "adaptive": the predicted violation rate is held at 1 - target
-    constraint_weight: float | None = None  # lambda of loss = L_policy + lambda * L_constraint + beta * L_model
+    constraint_weight: float | None = (
+        None  # lambda of loss = L_policy + lambda * L_constraint + beta * L_model
+    )
     model_beta: float | None = None
     model_hidden: tuple[int, ...] = (64, 64)
     model_lr: float | None = None  # the forward model's learning rate (None: lr)
@@ -183,7 +190,8 @@ def _check_objective_fields(cfg: TrainConfig) -> None:
             )
         if cfg.ignore_env_reward:
             raise ConfigError(
-                "ignore_env_reward: only the fixed objective trains on r_c alone (set constraint_objective=fixed)"
+                "ignore_env_reward: only the fixed objective trains on r_c alone "
+                "(set constraint_objective=fixed)"
             )
     if not (isinstance(cfg.satisfaction_target, int | float) and 0.0 < cfg.satisfaction_target <= 1.0):
         raise ConfigError(f"satisfaction_target: must be a number in (0, 1], got {cfg.satisfaction_target!r}")
@@ -201,7 +209,9 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         if getattr(out, k) is None:
             setattr(out, k, v)
     for k, v in PRESETS[out.preset].items():
-        if getattr(out, k) is None and (cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr", "cost_adv_norm")):
+        if getattr(out, k) is None and (
+            cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr", "cost_adv_norm")
+        ):
             setattr(out, k, v)
     if not isinstance(out.env_id, str) or not out.env_id:
         raise ConfigError("env_id: must be a gymnasium environment id")

@@ -210,7 +210,9 @@ class System3Mixin(Algorithm):
         self.adaptive = cfg.constraint_objective == "adaptive"
         self.uses_cost_critic = self.adaptive  # V_C of the predicted constraint cost 1 - r_c
         self.violation_rate: float | None = None  # of the last rollout's predictions (adaptive objective)
-        self.term_scale = 1.0  # the constraint term's share: lambda / (1 + lambda) with the adaptive objective
+        self.term_scale = (
+            1.0  # the constraint term's share: lambda / (1 + lambda) with the adaptive objective
+        )
         super().__init__(cfg, obs_space, action_space, spec)
         if self.adaptive:  # holds the predicted violation rate at 1 - satisfaction_target
             # Adam with a short second-moment memory (beta2 = 0.9): the rate's deviation is at most
@@ -277,7 +279,7 @@ class System3Mixin(Algorithm):
             buf.train_costs = (1.0 - r_c) * buf.valid
             self.violation_rate = float((~pred_holds.reshape(-1))[valid].float().mean())
         else:  # the paper's r = r_e + r_c - shift (or r_c - shift alone)
-            shaped = (r_c - self.cfg.constraint_shift) * buf.valid
+            shaped = (r_c - float(self.cfg.constraint_shift or 0.0)) * buf.valid
             buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped
         stats = {"model/mse": mse.item(), "reward/constraint_mean": r_c.reshape(-1)[valid].mean().item()}
         if self.violation_rate is not None:
@@ -348,6 +350,7 @@ class System3Mixin(Algorithm):
         ``perm[rows]`` of the last :meth:`order_rows`. The statistics are 0-d tensors (the caller converts
         the last ones)."""
         cfg = self.cfg
+        assert cfg.model_beta is not None and cfg.constraint_weight is not None  # resolved
         lrows: torch.Tensor | slice
         if rows is not None and self._ordered is not None:
             x, target, base = (t[rows] for t in self._ordered[:3])
@@ -395,14 +398,17 @@ class System3Mixin(Algorithm):
         stats = {"loss/model": model_loss, "loss/constraint": c_term.detach()}
         return loss, stats
 
-
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
         """The fixed objective: the base method's update on ``r_e + r_c - shift``. The adaptive one: first
         ``lambda`` against the predicted violation rate, then the base step on the penalised advantage
         ``(A^R - lambda A^C) / (1 + lambda)`` with the constraint term weighted ``lambda / (1 + lambda)``."""
         if not self.adaptive:
             return super().update(buf, mean_episode_cost)
-        lam = self.multiplier.value if self.violation_rate is None else self.multiplier.update(self.violation_rate)
+        lam = (
+            self.multiplier.value
+            if self.violation_rate is None
+            else self.multiplier.update(self.violation_rate)
+        )
         self.term_scale = lam / (1.0 + lam)
         stats = self.policy_update(buf, lagrangian_advantage(self, buf, lam))
         stats["train/lagrange_multiplier"] = lam

@@ -111,7 +111,12 @@ def test_rollout_reward_is_env_plus_constraint(tmp_path: Path, monkeypatch: pyte
         return out
 
     monkeypatch.setattr(System3PPO, "process_rollout", spy)
-    kw = {"total_steps": 400, "constraint_reward": "binary", "constraint_shift": 0.25, "constraint_objective": "fixed"}
+    kw = {
+        "total_steps": 400,
+        "constraint_reward": "binary",
+        "constraint_shift": 0.25,
+        "constraint_objective": "fixed",
+    }
     train(tiny(CARTPOLE, "system3", tmp_path / "a", **kw))
     n_first = len(seen)
     train(tiny(CARTPOLE, "system3", tmp_path / "b", ignore_env_reward=True, **kw))
