@@ -36,19 +36,19 @@ def standardise(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return (x - x.mean()) / (x.std(unbiased=False) + eps) if x.numel() > 1 else x - x.mean()
 
 
-def lagrangian_advantage(algo: Algorithm, buf: RolloutBuffer, lam: float) -> torch.Tensor:
+def lagrangian_advantage(
+    algo: Algorithm, buf: RolloutBuffer, lam: float, cost_scale: float | None = None
+) -> torch.Tensor:
     """The flat penalised advantage ``(A^R - lambda A^C) / (1 + lambda)``. With ``norm_adv``, ``A^R`` is
-    standardised over the valid entries first and ``A^C`` either standardised on its own
-    (``cost_adv_norm = "standardise"``, as OmniSafe's PPO-Lag and TRPO-Lag) or only centred (``"centre"``,
-    System III's recommended objective: kept in cost units, so a rollout without costs gives it no weight,
-    where standardising blew the cost critic's residual drift up to the reward advantage's size and two of
-    four Point1D seeds fled the goal)."""
+    standardised over the valid entries first, and ``A^C`` centred and divided by its own standard
+    deviation over the batch (OmniSafe's PPO-Lag and TRPO-Lag), or by ``cost_scale`` when given (System III:
+    the running deviation over the whole run, see ``System3Mixin.cost_scale``)."""
     adv_r, adv_c = buf.flat("advantages").clone(), buf.flat("cost_advantages").clone()
     if algo.cfg.norm_adv:
         v = buf.valid_indices()
         adv_r[v] = standardise(adv_r[v])
         c = adv_c[v]
-        adv_c[v] = standardise(c) if algo.cfg.cost_adv_norm == "standardise" else c - c.mean()
+        adv_c[v] = standardise(c) if cost_scale is None else (c - c.mean()) / cost_scale
     return penalised_advantage(adv_r, adv_c, lam)
 
 

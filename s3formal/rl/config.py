@@ -20,16 +20,12 @@ METHODS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3")
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
 METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ppo": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
-    "ppo-lag": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
-    "trpo": {
-        "lr": 1e-3,
-        "num_steps": 256,
-        "lagrangian_lr": 0.035,
-        "cost_adv_norm": "standardise",
-    },  # lr: the critic's (the policy step is the trust-region one)
-    "trpo-lag": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
-    "a2c": {"lr": 7e-4, "num_steps": 5, "lagrangian_lr": 0.035, "cost_adv_norm": "standardise"},
+    "ppo": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035},
+    "ppo-lag": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035},
+    # trpo's lr: the critic's (the policy step is the trust-region one)
+    "trpo": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035},
+    "trpo-lag": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035},
+    "a2c": {"lr": 7e-4, "num_steps": 5, "lagrangian_lr": 0.035},
     "system3": {"num_steps": 128},  # lr: the preset's
 }
 
@@ -47,7 +43,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         # the multiplier follows a violation *rate* in [0, 1], once per rollout: Adam moves it by about lr
         # per update, so 0.1 prices a persistent violation at lambda = 1 within about ten updates
         "lagrangian_lr": 0.1,
-        "cost_adv_norm": "centre",
     },
     "paper": {
         "constraint_objective": "fixed",
@@ -57,7 +52,6 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lr": 1e-3,
         "model_lr": 1e-3,
         "lagrangian_lr": 0.1,  # unused by the fixed objective
-        "cost_adv_norm": "centre",
     },
 }
 OBJECTIVES = ("adaptive", "fixed")
@@ -101,7 +95,6 @@ class TrainConfig:
     cost_limit: float = 25.0
     lagrange: str = "adam"  # "adam" (OmniSafe) or "pid"
     lagrangian_init: float = 0.001
-    cost_adv_norm: str | None = None  # "standardise" A^C (the Lagrangian methods) or "centre" it (System III)
     lagrangian_lr: float | None = None  # 0.035 (OmniSafe's) for the Lagrangian methods; System III's preset
     pid_kp: float = 0.1
     pid_ki: float = 0.01
@@ -210,7 +203,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             setattr(out, k, v)
     for k, v in PRESETS[out.preset].items():
         if getattr(out, k) is None and (
-            cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr", "cost_adv_norm")
+            cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr")
         ):
             setattr(out, k, v)
     if not isinstance(out.env_id, str) or not out.env_id:
@@ -260,8 +253,6 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"num_minibatches: {out.num_minibatches} does not divide the batch num_envs * num_steps = "
             f"{out.batch_size}"
         )
-    if out.cost_adv_norm not in ("standardise", "centre"):
-        raise ConfigError(f"cost_adv_norm: must be 'standardise' or 'centre', got {out.cost_adv_norm!r}")
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
     if out.lookahead not in ("off", "model", "exact"):

@@ -44,6 +44,7 @@ spec's truth on the predicted and on the real next state differ) and ``reward/co
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from collections.abc import Callable
@@ -210,15 +211,15 @@ class System3Mixin(Algorithm):
         self.adaptive = cfg.constraint_objective == "adaptive"
         self.uses_cost_critic = self.adaptive  # V_C of the predicted constraint cost 1 - r_c
         self.violation_rate: float | None = None  # of the last rollout's predictions (adaptive objective)
-        self.term_scale = (
-            1.0  # the constraint term's share: lambda / (1 + lambda) with the adaptive objective
-        )
+        self.term_scale = 1.0  # the constraint term's share: lambda / (1 + lambda), adaptive objective
+        # running count, mean and M2 of the cost advantages over the run (float64): cost_scale
+        self.cost_adv_stats = torch.zeros(3, dtype=torch.float64)
         super().__init__(cfg, obs_space, action_space, spec)
         if self.adaptive:  # holds the predicted violation rate at 1 - satisfaction_target
-            # Adam with a short second-moment memory (beta2 = 0.9): the rate's deviation is at most
-            # 1 - target above the budget but only target - 1 + 1 below it (0.03), and with OmniSafe's 0.999
-            # the early large violations kept the steps down small for hundreds of updates once the agent
-            # was safe (lambda stayed near 2 on Point1D, and the agent fled the goal)
+            # Adam with a short second-moment memory (beta2 = 0.9): the rate exceeds the budget by up to
+            # the target (0.97) but falls below it by at most 1 - target (0.03), and with OmniSafe's 0.999
+            # the early large violations kept the downward steps small for hundreds of updates once the
+            # agent was safe
             self.multiplier = make_multiplier(cfg, limit=1.0 - cfg.satisfaction_target, beta2=0.9)
 
     def build(self) -> None:
@@ -410,9 +411,29 @@ class System3Mixin(Algorithm):
             else self.multiplier.update(self.violation_rate)
         )
         self.term_scale = lam / (1.0 + lam)
-        stats = self.policy_update(buf, lagrangian_advantage(self, buf, lam))
+        scale = self.cost_scale(buf)
+        stats = self.policy_update(buf, lagrangian_advantage(self, buf, lam, scale))
         stats["train/lagrange_multiplier"] = lam
+        stats["train/cost_advantage_scale"] = scale
         return stats
+
+    def cost_scale(self, buf: RolloutBuffer) -> float:
+        """The standard deviation of the cost advantages over the whole run so far (this rollout merged in,
+        Chan et al.), which ``A^C`` is divided by. Not the batch's own: once the agent is safe a rollout has
+        no predicted costs, and dividing by its tiny deviation blew the cost critic's residual drift up to
+        the reward advantage's size (two of four Point1D seeds then fled the goal); centred without any
+        scale, ``A^C`` stayed in cost units, too small against the standardised ``A^R`` (the bandit kept its
+        costly arm)."""
+        x = buf.flat("cost_advantages")[buf.valid_indices()].double()
+        n, mean, m2 = (float(v) for v in self.cost_adv_stats)
+        if x.numel():
+            b, b_mean, b_m2 = float(x.numel()), float(x.mean()), float(x.var(unbiased=False)) * x.numel()
+            total = n + b
+            diff = b_mean - mean
+            m2 = m2 + b_m2 + diff * diff * n * b / total
+            mean, n = mean + diff * b / total, total
+            self.cost_adv_stats = torch.tensor([n, mean, m2], dtype=torch.float64)
+        return max(math.sqrt(m2 / n), 1e-8) if n else 1.0
 
     def policy_update(self, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
         raise NotImplementedError
@@ -422,6 +443,7 @@ class System3Mixin(Algorithm):
         if self.adaptive:
             out["multiplier"] = self.multiplier.state_dict()
             out["term_scale"] = self.term_scale
+            out["cost_adv_stats"] = self.cost_adv_stats.clone()
         return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -429,6 +451,7 @@ class System3Mixin(Algorithm):
         if self.adaptive:
             self.multiplier.load_state_dict(state["multiplier"])
             self.term_scale = float(state["term_scale"])
+            self.cost_adv_stats = state["cost_adv_stats"].clone()
 
 
 class System3PPO(System3Mixin, PPO):
