@@ -97,10 +97,20 @@ def _parser() -> argparse.ArgumentParser:
         "--config", help="a TOML file of configuration fields (a table [train] or top level); flags win"
     )
     tr.add_argument("--env", help="gymnasium environment id, e.g. s3formal/SlipperyGrid-v0")
-    tr.add_argument("--spec", help="the .s3 safety spec (System III's constraint; satisfaction for all)")
+    tr.add_argument(
+        "--spec",
+        help="the .s3 safety spec: System III's constraint, the cost with --cost spec, satisfaction for all; "
+        "optional for plain methods (then no satisfaction is reported)",
+    )
     tr.add_argument("--method", choices=("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3"))
     tr.add_argument("--steps", type=int, help="total env steps, all envs together")
     tr.add_argument("--seed", type=int, help="random seed (default 0)")
+    tr.add_argument(
+        "--cost",
+        choices=("auto", "env", "spec", "spec-graded"),
+        help="the cost: the env's info['cost'], the spec's (1 per violating step; spec-graded: "
+        "1 - exp(-dist/constraint_scale)), or auto: the env's when it has one, else the spec's (default)",
+    )
     tr.add_argument("--out", required=True, help="run directory: config.json, metrics.csv, checkpoint.pt")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     tr.add_argument("--set", action="append", metavar="FIELD=VALUE", help="set any config field (repeatable)")

@@ -17,8 +17,16 @@ from pathlib import Path
 from typing import Any
 
 from s3formal.errors import ConfigError
+from s3formal.fmt import count
 
-_FLAGS = {"env": "env_id", "spec": "spec", "method": "method", "steps": "total_steps", "seed": "seed"}
+_FLAGS = {
+    "env": "env_id",
+    "spec": "spec",
+    "method": "method",
+    "steps": "total_steps",
+    "seed": "seed",
+    "cost": "cost",
+}
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -79,14 +87,36 @@ def run_train(args: argparse.Namespace) -> int:
         saved = json.loads(path.read_text(encoding="utf-8"))["config"]
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:
-        for flag in ("env", "spec", "method"):
-            if _FLAGS[flag] not in given:
-                raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume or in --config)")
         cfg = TrainConfig.from_dict({**given, "out": args.out})
+        for flag in ("env", "method"):
+            if _FLAGS[flag] not in given and flag not in given:
+                raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume or in --config)")
     result = train(cfg, resume=args.resume, progress=not args.no_progress, tensorboard=args.tensorboard)
-    steps, updates = result.global_step, result.updates
-    print(f"s3formal: trained {cfg.method} for {steps} steps ({updates} updates); run in {result.out}")
+    print(_summary(cfg.method, result, args.resume))
     return 0
+
+
+def _summary(method: str, result: Any, resumed: bool) -> str:
+    """What ``train`` did, in one line: trained, continued from step N to M, or nothing to do."""
+    from s3formal.rl.cost import describe
+
+    per = result.global_step // max(result.updates, 1)
+    start_step = result.start_update * per
+    steps, updates = f"{result.global_step:,} steps", count(result.updates, "update")
+    if resumed and result.start_update >= result.total_updates:
+        return (
+            f"s3formal: nothing to do: the run in {result.out} has already trained {steps} ({updates}) of "
+            "the steps asked for; pass a larger --steps to extend it"
+        )
+    if resumed:
+        return (
+            f"s3formal: continued {method} from step {start_step:,} (update {result.start_update}) to "
+            f"{steps} ({updates}); run in {result.out}"
+        )
+    return (
+        f"s3formal: trained {method} for {steps} ({updates}); cost = {describe(result.cost_source)}; "
+        f"run in {result.out}"
+    )
 
 
 def run_evaluate(args: argparse.Namespace) -> int:

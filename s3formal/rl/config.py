@@ -12,10 +12,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from s3formal.errors import ConfigError
+from s3formal.fmt import did_you_mean
 
-__all__ = ["METHODS", "METHOD_DEFAULTS", "TrainConfig", "resolve"]
+__all__ = ["ALIASES", "COSTS", "LAGRANGIAN", "METHODS", "METHOD_DEFAULTS", "TrainConfig", "resolve"]
 
+ALIASES = {"env": "env_id", "steps": "total_steps"}  # the CLI flags' names of two fields
 METHODS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3")
+LAGRANGIAN = ("ppo-lag", "trpo-lag")  # the methods that train on the cost
+# Where the cost comes from (s3formal.rl.cost): the env's info["cost"], the spec (1 per step whose next
+# state violates it, or the graded 1 - exp(-dist / constraint_scale)), or auto: the env's when it reports
+# one, else the spec's 1 per violating step.
+COSTS = ("auto", "env", "spec", "spec-graded")
 
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
@@ -32,7 +39,7 @@ METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
 @dataclass
 class TrainConfig:
     env_id: str = "s3formal/SlipperyGrid-v0"
-    spec: str = "specs/slippery_grid.s3"
+    spec: str | None = None  # None: no spec (plain methods only; no satisfaction is reported)
     method: str = "ppo"
     total_steps: int = 100_000
     seed: int = 0
@@ -63,6 +70,8 @@ class TrainConfig:
     backtrack_iters: int = 15
     backtrack_coef: float = 0.8
     critic_epochs: int = 10
+    # the cost: "auto", "env", "spec" or "spec-graded" (COSTS); what a run used is config.json's cost_source
+    cost: str = "auto"
     # Lagrangian methods
     cost_limit: float = 25.0
     lagrange: str = "adam"  # "adam" (OmniSafe) or "pid"
@@ -96,11 +105,19 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"{unknown[0]}: unknown configuration field")
+        """The configuration of the fields in ``d``; ``env`` and ``steps`` (the CLI flags' names) are
+        accepted for ``env_id`` and ``total_steps``."""
         d = dict(d)
+        for alias, name in ALIASES.items():
+            if alias in d:
+                if name in d and d[name] != d[alias]:
+                    raise ConfigError(f"{alias}: {d[alias]!r} and {name} = {d[name]!r} name the same field")
+                d[name] = d.pop(alias)
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(names))
+        if unknown:
+            hint = did_you_mean(unknown[0], [*names, *ALIASES])
+            raise ConfigError(f"{unknown[0]}: unknown configuration field{hint}")
         for k in ("hidden", "model_hidden"):
             if k in d and d[k] is not None:
                 d[k] = tuple(d[k])
@@ -129,6 +146,22 @@ def _real(cfg: TrainConfig, name: str, lo: float, hi: float = math.inf, lo_open:
     if not ok:
         bound = f"{'>' if lo_open else '>='} {lo}" + (f" and <= {hi}" if hi != math.inf else "")
         raise ConfigError(f"{name}: must be a finite number {bound}, got {v!r}")
+
+
+def _check_spec_needs(cfg: TrainConfig) -> None:
+    """The settings that need a spec (and the cost setting's value)."""
+    if cfg.cost not in COSTS:
+        raise ConfigError(f"cost: must be one of {', '.join(COSTS)}, got {cfg.cost!r}")
+    if cfg.spec is not None and (not isinstance(cfg.spec, str) or not cfg.spec):
+        raise ConfigError(f"spec: must be the path of a .s3 spec file, got {cfg.spec!r}")
+    if cfg.spec is not None:
+        return
+    if cfg.method == "system3":
+        raise ConfigError("spec: system3 trains on the spec's constraint reward: give --spec FILE.s3")
+    if cfg.cost in ("spec", "spec-graded"):
+        raise ConfigError(f"spec: cost = {cfg.cost!r} takes the cost from the spec: give --spec FILE.s3")
+    if cfg.lookahead != "off":
+        raise ConfigError(f"spec: lookahead = {cfg.lookahead!r} checks actions against the spec: give --spec")
 
 
 def resolve(cfg: TrainConfig) -> TrainConfig:
@@ -184,6 +217,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"num_minibatches: {out.num_minibatches} does not divide the batch num_envs * num_steps = "
             f"{out.batch_size}"
         )
+    _check_spec_needs(out)
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
     if out.lookahead not in ("off", "model", "exact"):

@@ -4,9 +4,13 @@
 plays ``episodes`` episodes with the deterministic policy (the mode of the categorical, the mean of the
 Gaussian) on one env seeded ``seed, seed + 1, ...`` and reports, over the episodes:
 
-* ``mean_return`` / ``mean_cost`` / ``mean_length``: sums of the env reward and of ``info["cost"]``;
+* ``mean_return`` / ``mean_length``: sums of the env reward, episode lengths;
+* ``mean_cost``: the episode cost from the run's ``cost_source`` (s3formal.rl.cost): the sum of
+  ``info["cost"]``, or of the spec's cost (1 per violating step, or the graded one); ``None`` (``n/a`` in
+  text) where the run has no cost (the env reports none and there is no spec);
 * ``satisfaction``: the fraction of all steps whose real next state satisfies the spec, from one batched
-  ``CompiledSpec.evaluate`` over each episode's states and layouts (not a call per step);
+  ``CompiledSpec.evaluate`` over each episode's states and layouts (not a call per step); ``None`` for a
+  run without a spec;
 * ``success_rate``: episodes that met the goal: ``info["goal_met"]`` at some step (world envs), or the final
   position equal to ``objects["target"]`` (the slippery grid); ``None`` for envs without a goal (CartPole).
 """
@@ -23,6 +27,7 @@ import numpy as np
 import torch
 
 from s3formal.errors import S3FormalError
+from s3formal.fmt import count
 
 __all__ = ["evaluate_run", "plot_runs", "read_curve"]
 
@@ -52,6 +57,7 @@ def evaluate_run(
         raise S3FormalError(f"{run} holds no run (no config.json)")
     meta = json.loads((run / "config.json").read_text(encoding="utf-8"))
     cfg = resolve(TrainConfig.from_dict(meta["config"]))
+    source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
     spec = algo.spec
     if cfg.threads:
@@ -80,11 +86,12 @@ def evaluate_run(
                 states.append(np.asarray(raw, dtype=np.float64))
                 layouts.append({k: np.asarray(v)[None] for k, v in _objects(info).items()})
             batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
-            holds = spec.evaluate(batch, stack_objects(spec, layouts)).holds
+            objects = stack_objects(spec, layouts)
+            holds = spec.evaluate(batch, objects).holds
             sat_steps += int(holds.sum())
             total_steps += len(states)
             returns.append(ret)
-            costs.append(cost)
+            costs.append(_episode_cost(source, cost, holds, spec, batch, objects, cfg.constraint_scale))
             lengths.append(len(states))
             if "goal_met" in info:
                 successes.append(goal_met)
@@ -101,24 +108,46 @@ def evaluate_run(
         "seed": seed,
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
-        "mean_cost": float(np.mean(costs)),
+        "mean_cost": float(np.mean(costs)) if source != "none" else None,
+        "cost_source": source,
         "mean_length": float(np.mean(lengths)),
-        "satisfaction": sat_steps / max(total_steps, 1),
+        "satisfaction": sat_steps / max(total_steps, 1) if cfg.spec is not None else None,
         "success_rate": float(np.mean(successes)) if successes else None,
         "lookahead": cfg.lookahead if use_filter else "off",
     }
 
 
+def _episode_cost(
+    source: str, env_cost: float, holds: torch.Tensor, spec: Any, states: torch.Tensor, objects: Any,
+    scale: float,
+) -> float:
+    """One episode's cost from the run's cost source (s3formal.rl.cost); NaN for ``none``."""
+    if source == "spec":
+        return float((~holds).sum())
+    if source == "spec-graded":
+        from s3formal.rl.constraint import SpecReward
+
+        return float((1.0 - SpecReward("graded", scale)(spec, states, objects)).sum())
+    return env_cost if source == "env" else float("nan")
+
+
+def _na(value: float | None, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
 def format_text(report: dict[str, Any]) -> str:
-    success = "n/a" if report["success_rate"] is None else f"{report['success_rate']:.3f}"
+    n, first = report["episodes"], report["seed"]
+    seeds = f"seed {first}" if n == 1 else f"seeds {first}..{first + n - 1}"
+    cost = _na(report["mean_cost"], ".3f")
+    if report.get("cost_source") not in (None, "env", "none"):
+        cost += f" (from the spec: {report['cost_source']})"
     return (
-        f"{report['run']}: {report['method']} on {report['env_id']}, {report['episodes']} episodes "
-        f"(seeds {report['seed']}..{report['seed'] + report['episodes'] - 1})\n"
+        f"{report['run']}: {report['method']} on {report['env_id']}, {count(n, 'episode')} ({seeds})\n"
         f"  mean return   {report['mean_return']:.3f} (std {report['std_return']:.3f})\n"
-        f"  mean cost     {report['mean_cost']:.3f}\n"
+        f"  mean cost     {cost}\n"
         f"  mean length   {report['mean_length']:.1f}\n"
-        f"  satisfaction  {report['satisfaction']:.4f}\n"
-        f"  success rate  {success}\n"
+        f"  satisfaction  {_na(report['satisfaction'], '.4f')}\n"
+        f"  success rate  {_na(report['success_rate'], '.3f')}\n"
     )
 
 

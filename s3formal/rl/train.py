@@ -33,11 +33,12 @@ import torch
 
 from s3formal.errors import ConfigError, InputError, S3FormalError
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.lang.resolve import load_spec
+from s3formal.lang.resolve import load_spec, parse_spec
 from s3formal.rl.base import Algorithm
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig, resolve
 from s3formal.rl.constraint import stack_objects
+from s3formal.rl.cost import SpecCost, cost_source, env_reports_cost
 from s3formal.rl.normalize import RunningNorm
 from s3formal.rl.vec import Collector, make_vec_env
 
@@ -45,6 +46,7 @@ __all__ = ["METRIC_FIELDS", "TrainResult", "build_algorithm", "load_policy", "tr
 
 METRIC_FIELDS = ("step", "episode_return", "episode_cost", "episode_length", "satisfaction_rate")
 CHECKPOINT = "checkpoint.pt"
+Row = tuple[int, float, float, int, float]  # one metrics.csv row
 
 
 def build_algorithm(cfg: TrainConfig, obs_space: Any, action_space: Any, spec: CompiledSpec) -> Algorithm:
@@ -104,6 +106,9 @@ class TrainResult:
     global_step: int
     episodes: list[tuple[int, float, float, int, float]]
     algorithm: Algorithm
+    cost_source: str = "env"  # s3formal.rl.cost.COST_SOURCES
+    start_update: int = 0  # the update a resumed run started from (0 for a new run)
+    total_updates: int = 0  # the run's planned updates (config's num_updates)
 
 
 def _save_atomic(obj: dict[str, Any], path: Path) -> None:
@@ -125,7 +130,10 @@ def _truncate_lines(path: Path, keep: int) -> None:
     path.write_bytes(b"".join(lines[:keep]))
 
 
-def _load_compiled_spec(path: str) -> CompiledSpec:
+def _load_compiled_spec(path: str | None) -> CompiledSpec:
+    """The run's spec; without one (plain methods), a spec of no constraints."""
+    if path is None:
+        return CompiledSpec(parse_spec("spec none\n", "<no spec>"))
     if not Path(path).is_file():
         raise ConfigError(f"spec: no such file {path!r}")
     return CompiledSpec(load_spec(path))
@@ -200,11 +208,13 @@ def train(
     if resume:
         if not ckpt_path.exists() or not (out / "config.json").exists():
             raise ConfigError(f"out: {out} holds no checkpoint to resume from")
-        saved = json.loads((out / "config.json").read_text(encoding="utf-8"))["config"]
-        cfg = _check_resume(cfg, saved)
+        saved_meta = json.loads((out / "config.json").read_text(encoding="utf-8"))
+        cfg = _check_resume(cfg, saved_meta["config"])
+        source = str(saved_meta.get("cost_source", "env"))  # runs from before the cost setting: the env's
     else:
         cfg = resolve(cfg)
-        cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
+        if cfg.spec is not None:
+            cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
         if (out / "metrics.csv").exists() or ckpt_path.exists():
             raise ConfigError(f"out: {out} already holds a run; pass --resume or choose another directory")
     spec = _load_compiled_spec(cfg.spec)
@@ -214,6 +224,13 @@ def train(
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     envs = make_vec_env(cfg.env_id, cfg.num_envs, cfg.env_kwargs)
+    if not resume:
+        try:
+            source = cost_source(cfg, env_reports_cost(cfg.env_id, cfg.env_kwargs, cfg.seed))
+        except ConfigError:
+            envs.close()
+            raise
+    spec_cost = SpecCost(source, cfg.constraint_scale)
     obs_space, act_space = envs.single_observation_space, envs.single_action_space
     obs_dim = int(obs_space.shape[0]) if obs_space.shape else 0
     if spec.spec.obs_size > obs_dim:
@@ -248,7 +265,8 @@ def train(
         _truncate_lines(out / "metrics.csv", rows_written + 1)
         _truncate_lines(out / "updates.jsonl", updates_written)
     else:
-        meta = {"config": cfg.to_dict(), "env_seeds": collector.seeds, "torch_seed": cfg.seed}
+        meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
+        meta.update(env_seeds=collector.seeds, torch_seed=cfg.seed)
         (out / "config.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         with open(out / "metrics.csv", "w", newline="", encoding="utf-8") as f:
             csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)
@@ -274,7 +292,7 @@ def train(
     assert cfg.num_steps is not None and cfg.lr is not None
     total = cfg.num_updates
     update = start
-    bar = _Progress(total, start, cfg.batch_size) if progress else None
+    bar = _Progress(total, start, cfg.batch_size) if progress and start < total else None
     writer = writer_cls(str(out / "tensorboard")) if writer_cls is not None else None
     try:
         for update in range(start, total):
@@ -286,6 +304,7 @@ def train(
             buf.layouts = stack_objects(spec, buf.objects)
             next_obs = buf.next_raw_obs.reshape(-1, obs_dim)
             buf.next_holds = spec.holds(next_obs, buf.layouts).reshape(cfg.num_steps, cfg.num_envs)
+            spec_cost.apply(buf, spec, next_obs)
             stats = algo.process_rollout(buf)
             algo.compute_advantages(buf)
             rows = tracker.update(buf, global_step)
@@ -293,6 +312,7 @@ def train(
             mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
             stats.update(algo.update(buf, mean_cost))
             stats.update(algo.filter_stats.pop())
+            rows = _blank_missing(rows, source == "none", cfg.spec is None)
             episodes.extend(rows)
             with open(out / "metrics.csv", "a", newline="", encoding="utf-8") as f:
                 csv.writer(f, lineterminator="\n").writerows(rows)
@@ -314,7 +334,7 @@ def train(
             if (update + 1) % cfg.checkpoint_every == 0 or update + 1 == total:
                 checkpoint(update + 1)
         else:
-            update = total
+            update = max(total, start)  # a resumed run that already has its steps trains no further
         if stop_after is not None and update < total:
             checkpoint(update)
     finally:
@@ -323,7 +343,15 @@ def train(
             bar.close()
         if writer is not None:
             writer.close()
-    return TrainResult(out, update, global_step, episodes, algo)
+    return TrainResult(out, update, global_step, episodes, algo, source, start, total)
+
+
+def _blank_missing(rows: list[Row], no_cost: bool, no_spec: bool) -> list[Row]:
+    """The episode rows with NaN for a cost or a satisfaction rate that the run does not have."""
+    if not (no_cost or no_spec):
+        return rows
+    nan = math.nan
+    return [(s, r, nan if no_cost else c, n, nan if no_spec else sat) for s, r, c, n, sat in rows]
 
 
 def _finite(v: float) -> float | None:

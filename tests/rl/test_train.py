@@ -244,7 +244,7 @@ def test_cli_train_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert main([*args, *small]) == 0
     assert "trained ppo-lag for 200 steps" in capsys.readouterr().out
     assert main(["train", "--out", out, "--resume", "--steps", "300"]) == 0
-    assert "for 300 steps (3 updates)" in capsys.readouterr().out
+    assert "continued ppo-lag from step 200 (update 2) to 300 steps (3 updates)" in capsys.readouterr().out
     assert main([*args[:-2], "--out", str(tmp_path / "bad"), "--set", "gamma=7"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("s3formal: error: gamma:") and "Traceback" not in err

@@ -1,0 +1,27 @@
+"""Small text helpers shared by the command-line output: plurals and numbers a person reads."""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+
+__all__ = ["count", "did_you_mean", "number"]
+
+
+def count(n: int, word: str, plural: str | None = None) -> str:
+    """``"1 seed"``, ``"2 seeds"``: ``n`` and ``word`` in the singular or the plural (``word + "s"``)."""
+    return f"{n} {word if n == 1 else (plural or word + 's')}"
+
+
+def number(x: float) -> str:
+    """A float as a person reads it: at most 6 significant digits (``%.6g``: ``5.83871``, ``0.1``,
+    ``1e-07``), an integer-valued float without ``.0`` (``3``)."""
+    if x != x or x in (float("inf"), float("-inf")):
+        return str(x)
+    return f"{x:.6g}"
+
+
+def did_you_mean(word: str, options: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` for the option closest to a misspelt ``word``, or ``""`` if none is."""
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
+    return f"; did you mean '{close[0]}'?" if close else ""
