@@ -43,3 +43,9 @@ def cp_spec(tmp_path: Path) -> str:
     p = tmp_path / "cp.s3"
     p.write_text(CP_SPEC, encoding="utf-8")
     return str(p)
+
+
+def train_args(env: str, method: str, out: Path, extra: str = "", steps: int = 256) -> list[str]:
+    """The arguments of a tiny ``s3formal train`` run; ``extra``: more arguments, split on spaces."""
+    return ["train", "--env", env, "--method", method, "--steps", str(steps), "--out", str(out),
+            *extra.split(), *SMALL]  # fmt: skip

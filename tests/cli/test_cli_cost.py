@@ -6,7 +6,7 @@ import csv
 import json
 from pathlib import Path
 
-from tests.cli.conftest import SMALL, Cli
+from tests.cli.conftest import SMALL, Cli, train_args
 
 
 def _rows(run: Path) -> list[dict[str, str]]:
@@ -14,24 +14,9 @@ def _rows(run: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def test_lagrangian_on_an_env_without_cost_takes_the_spec_cost(
-    cli: Cli, cp_spec: str, tmp_path: Path
-) -> None:
+def test_lagrangian_without_env_cost_takes_the_spec_cost(cli: Cli, cp_spec: str, tmp_path: Path) -> None:
     run = tmp_path / "lag"
-    r = cli(
-        "train",
-        "--env",
-        "CartPole-v1",
-        "--method",
-        "ppo-lag",
-        "--spec",
-        cp_spec,
-        "--steps",
-        "512",
-        "--out",
-        str(run),
-        *SMALL,
-    )
+    r = cli(*train_args("CartPole-v1", "ppo-lag", run, f"--spec {cp_spec}", steps=512))
     assert r.returncode == 0, r.stderr
     assert "cost = spec (1 per step that violates the spec)" in r.stdout
     meta = json.loads((run / "config.json").read_text())
@@ -42,27 +27,13 @@ def test_lagrangian_on_an_env_without_cost_takes_the_spec_cost(
         n = int(row["episode_length"])
         assert float(row["episode_cost"]) == n - round(float(row["satisfaction_rate"]) * n)
     assert any(float(row["episode_cost"]) > 0 for row in rows)
-    ev = cli("evaluate", str(run), "--episodes", "1", "--format", "json")
-    report = json.loads(ev.stdout)
+    report = json.loads(cli("evaluate", str(run), "--episodes", "1", "--format", "json").stdout)
     assert report["cost_source"] == "spec"
     assert report["mean_cost"] == round((1 - report["satisfaction"]) * report["mean_length"])
 
 
 def test_cost_env_on_an_env_without_cost_is_an_error(cli: Cli, cp_spec: str, tmp_path: Path) -> None:
-    r = cli(
-        "train",
-        "--env",
-        "CartPole-v1",
-        "--method",
-        "ppo-lag",
-        "--spec",
-        cp_spec,
-        "--cost",
-        "env",
-        "--out",
-        str(tmp_path / "x"),
-        *SMALL,
-    )
+    r = cli(*train_args("CartPole-v1", "ppo-lag", tmp_path / "x", f"--spec {cp_spec} --cost env"))
     assert r.returncode == 2
     assert r.stderr.startswith("s3formal: error: cost: 'env' but CartPole-v1 reports no info['cost']")
     assert "Traceback" not in r.stderr
@@ -70,18 +41,7 @@ def test_cost_env_on_an_env_without_cost_is_an_error(cli: Cli, cp_spec: str, tmp
 
 def test_auto_takes_the_env_cost_when_there_is_one(cli: Cli, tmp_path: Path) -> None:
     run = tmp_path / "cp"
-    r = cli(
-        "train",
-        "--env",
-        "s3formal/ConstrainedCartPole-v0",
-        "--method",
-        "ppo-lag",
-        "--steps",
-        "256",
-        "--out",
-        str(run),
-        *SMALL,
-    )  # no spec: the env's cost, no satisfaction
+    r = cli(*train_args("s3formal/ConstrainedCartPole-v0", "ppo-lag", run))  # no spec: env cost only
     assert r.returncode == 0, r.stderr
     assert "cost = env" in r.stdout
     assert json.loads((run / "config.json").read_text())["cost_source"] == "env"
@@ -92,22 +52,7 @@ def test_auto_takes_the_env_cost_when_there_is_one(cli: Cli, tmp_path: Path) -> 
 
 def test_spec_graded_cost_is_below_the_step_count(cli: Cli, cp_spec: str, tmp_path: Path) -> None:
     run = tmp_path / "graded"
-    r = cli(
-        "train",
-        "--env",
-        "CartPole-v1",
-        "--method",
-        "ppo-lag",
-        "--spec",
-        cp_spec,
-        "--cost",
-        "spec-graded",
-        "--steps",
-        "256",
-        "--out",
-        str(run),
-        *SMALL,
-    )
+    r = cli(*train_args("CartPole-v1", "ppo-lag", run, f"--spec {cp_spec} --cost spec-graded"))
     assert r.returncode == 0, r.stderr
     rows = _rows(run)
     assert rows
@@ -115,11 +60,12 @@ def test_spec_graded_cost_is_below_the_step_count(cli: Cli, cp_spec: str, tmp_pa
         n = int(row["episode_length"])
         violating = n - round(float(row["satisfaction_rate"]) * n)
         assert 0 <= float(row["episode_cost"]) < violating or float(row["episode_cost"]) == violating == 0
+    assert any(float(row["episode_cost"]) > 0 for row in rows)
 
 
 def test_plain_method_without_spec_reports_no_cost_nor_satisfaction(cli: Cli, tmp_path: Path) -> None:
     run = tmp_path / "ppo"
-    r = cli("train", "--env", "CartPole-v1", "--method", "ppo", "--steps", "256", "--out", str(run), *SMALL)
+    r = cli(*train_args("CartPole-v1", "ppo", run))
     assert r.returncode == 0, r.stderr
     assert "cost = none" in r.stdout
     assert json.loads((run / "config.json").read_text())["config"]["spec"] is None

@@ -1,0 +1,62 @@
+"""``s3formal train``: what resume says, the TOML field names, misspelt fields."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.cli.conftest import SMALL, Cli, train_args
+
+
+def test_resume_says_nothing_to_do_or_how_far_it_went(cli: Cli, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    assert cli(*train_args("CartPole-v1", "ppo", run)).returncode == 0
+    before = (run / "metrics.csv").read_text()
+    r = cli("train", "--resume", "--out", str(run), "--steps", "100", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("s3formal: nothing to do: the run in")
+    assert "has already trained 256 steps (2 updates)" in r.stdout and "1 updates" not in r.stdout
+    assert (run / "metrics.csv").read_text() == before
+    r = cli("train", "--resume", "--out", str(run), "--steps", "512", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "continued ppo from step 256 (update 2) to 512 steps (4 updates)" in r.stdout
+    r = cli("train", "--resume", "--out", str(run), "--steps", "512", "--no-progress")
+    assert "nothing to do" in r.stdout and "512 steps (4 updates)" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "fields", ['env = "CartPole-v1"\nsteps = 128', 'env_id = "CartPole-v1"\ntotal_steps = 128']
+)
+def test_toml_takes_the_flag_names_and_the_field_names(cli: Cli, tmp_path: Path, fields: str) -> None:
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(f'[train]\n{fields}\nmethod = "a2c"\n', encoding="utf-8")
+    r = cli("train", "--config", str(cfg), "--out", str(tmp_path / "run"), *SMALL)
+    assert r.returncode == 0, r.stderr
+    assert "trained a2c for 128 steps (1 update)" in r.stdout
+
+
+def test_toml_with_both_spellings_that_differ_is_an_error(cli: Cli, tmp_path: Path) -> None:
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('env = "CartPole-v1"\nenv_id = "Pendulum-v1"\nmethod = "ppo"\n', encoding="utf-8")
+    r = cli("train", "--config", str(cfg), "--out", str(tmp_path / "run"))
+    assert r.returncode == 2
+    assert "env: 'CartPole-v1' and env_id = 'Pendulum-v1' name the same field" in r.stderr
+
+
+def test_misspelt_field_gets_a_suggestion(cli: Cli, tmp_path: Path) -> None:
+    r = cli(*train_args("CartPole-v1", "ppo", tmp_path / "run", "--set lookahed=model"))
+    assert r.returncode == 2
+    assert r.stderr.strip() == (
+        "s3formal: error: lookahed: unknown configuration field; did you mean 'lookahead'?"
+    )
+
+
+def test_readme_cost_command_runs(cli: Cli, tmp_path: Path) -> None:
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    line = next(x for x in readme.splitlines() if x.startswith("s3formal train --env CartPole-v1 --spec"))
+    assert "--cost spec" in line
+    args = line.split()[1:]
+    r = cli(*args, "--steps", "128", "--out", str(tmp_path / "run"), *SMALL)  # the last --steps/--out win
+    assert r.returncode == 0, r.stderr
+    assert "cost = spec" in r.stdout
