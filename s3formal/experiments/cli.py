@@ -18,6 +18,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     ex.add_argument("--workers", type=int, help="parallel trials (local default: min(2, CPUs); ray: 2)")
     ex.add_argument("--out", help="the sweep folder (default: runs/<name>-<scale>)")
     ex.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ex.add_argument(
+        "--rerun-changed",
+        action="store_true",
+        help="run again, from scratch, the trials recorded with another configuration than the experiment "
+        "gives now (without it such stale trials are refused)",
+    )
     ex.add_argument("--no-aggregate", action="store_true", help="do not write OUT/report/ afterwards")
     ag = sub.add_parser("aggregate", help="tables (Markdown, CSV) and plots of a sweep into DIR/report/")
     ag.add_argument("dir", help="the sweep folder (holds experiment.json and trials/)")
@@ -27,6 +33,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
 def run_experiment_cmd(args: argparse.Namespace) -> int:
     from s3formal.experiments.aggregate import aggregate
     from s3formal.experiments.runner import run_experiment
+    from s3formal.fmt import count
 
     summary = run_experiment(
         args.config,
@@ -36,10 +43,12 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
         workers=args.workers,
         address=args.address,
         progress=not args.no_progress,
+        rerun_changed=args.rerun_changed,
     )
     print(
-        f"{summary['out']}: {summary['total']} trials, {summary['skipped']} already done, "
-        f"{summary['ok']} ok, {summary['error']} failed"
+        f"{summary['out']}: {count(summary['total'], 'trial')}, {summary['skipped']} already done, "
+        f"{summary['ok']} ok, {summary['error']} failed",
+        flush=True,
     )
     if not args.no_aggregate and (summary["ok"] or summary["skipped"]):
         report = aggregate(summary["out"])

@@ -9,7 +9,11 @@ Layout of ``out_dir``::
 
 Resuming: a trial whose ``trial.json`` says ``"status": "ok"`` is skipped; a trial with a checkpoint is
 continued from it (``train(..., resume=True)``, exact); a trial that wrote logs but no checkpoint yet is
-started again from scratch. Every ``trial.json`` is written atomically (temporary file + ``os.replace``).
+started again from scratch. A trial whose recorded ``config.json`` differs from the configuration the
+experiment gives it now (a changed ``steps``, ``[train]`` field, ...) is stale: the sweep refuses to run,
+naming the trials and the fields, unless ``rerun_changed`` (``--rerun-changed``) is given, which deletes the
+stale trials' files and runs them again from scratch. Every ``trial.json`` is written atomically
+(temporary file + ``os.replace``).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import tempfile
 import time
 import traceback
@@ -26,8 +31,17 @@ from typing import Any
 
 from s3formal.errors import ConfigError
 from s3formal.experiments.config import ExperimentConfig, Trial, load_experiment
+from s3formal.fmt import count
 
-__all__ = ["BACKENDS", "TRIAL_FILE", "pending_trials", "run_experiment", "run_trial", "write_json_atomic"]
+__all__ = [
+    "BACKENDS",
+    "TRIAL_FILE",
+    "pending_trials",
+    "run_experiment",
+    "run_trial",
+    "stale_fields",
+    "write_json_atomic",
+]
 
 BACKENDS = ("local", "ray")
 TRIAL_FILE = "trial.json"
@@ -175,6 +189,41 @@ def pending_trials(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return [j for j in jobs if _read_status(Path(j["dir"]) / TRIAL_FILE) != "ok"]
 
 
+def stale_fields(job: dict[str, Any]) -> list[str]:
+    """The configuration fields in which a trial's recorded ``config.json`` differs from ``job``'s resolved
+    configuration (empty for a trial not yet started, and for ``kind = "values"``)."""
+    path = Path(job["dir"]) / "config.json"
+    if job.get("kind") != "train" or not path.is_file():
+        return []
+    try:
+        recorded = json.loads(path.read_text(encoding="utf-8"))["config"]
+    except (ValueError, KeyError, TypeError):
+        return ["config.json (unreadable)"]
+    from s3formal.rl.config import TrainConfig, resolve
+
+    now = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]})).to_dict()
+    return sorted(k for k in now.keys() | recorded.keys() if now.get(k) != recorded.get(k))
+
+
+def _refuse_or_clear_stale(jobs: list[dict[str, Any]], rerun_changed: bool) -> None:
+    """Refuse (a :class:`ConfigError` naming trials and fields) or delete the stale trials' files."""
+    stale = [(j, fields) for j in jobs if (fields := stale_fields(j))]
+    if not stale:
+        return
+    if rerun_changed:
+        for j, _ in stale:
+            for name in (*_RUN_FILES, TRIAL_FILE):
+                (Path(j["dir"]) / name).unlink(missing_ok=True)
+        return
+    shown = "; ".join(f"{j['key']}: {', '.join(fields)}" for j, fields in stale[:3])
+    more = f"; and {count(len(stale) - 3, 'more trial')}" if len(stale) > 3 else ""
+    raise ConfigError(
+        f"out: {count(len(stale), 'trial')} in {Path(stale[0][0]['dir']).parent.parent} ran with another "
+        f"configuration than the experiment gives now ({shown}{more}); pass --rerun-changed to run "
+        "them again from scratch, or choose another --out"
+    )
+
+
 def _check_experiment_json(out_dir: Path, meta: dict[str, Any]) -> None:
     """Refuse to mix two different sweeps (or scales) in one folder."""
     path = out_dir / "experiment.json"
@@ -200,13 +249,16 @@ def run_experiment(
     workers: int | None = None,
     address: str | None = None,
     progress: bool = True,
+    rerun_changed: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) the sweep of ``config`` at ``scale`` into ``out_dir`` (``runs/<name>-<scale>``).
 
     ``backend="local"``: a spawn-context ``ProcessPoolExecutor`` of ``workers`` processes (default
     ``min(2, cpu count)``). ``backend="ray"``: Ray remote functions, on the cluster at ``address`` or on a
     local instance with ``workers`` (default 2) CPUs; the trial folders must be on a file system the Ray
-    workers share with this process. Returns a summary: trials total / skipped / ok / error."""
+    workers share with this process. Trials recorded with another configuration are refused, or with
+    ``rerun_changed`` run again from scratch (see the module docstring). Returns a summary: trials total
+    / skipped / ok / error."""
     cfg = config if isinstance(config, ExperimentConfig) else load_experiment(config)
     if backend not in BACKENDS:
         raise ConfigError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
@@ -218,6 +270,7 @@ def run_experiment(
     jobs = _jobs(cfg, scale, out)
     meta = {"name": cfg.name, "scale": scale, "experiment": cfg.to_dict(), "trials": [j["key"] for j in jobs]}
     _check_experiment_json(out, meta)
+    _refuse_or_clear_stale(jobs, rerun_changed)
     todo = pending_trials(jobs)
     run_fn = _ray_runner(address, workers) if backend == "ray" else _local_runner(workers)
     out.mkdir(parents=True, exist_ok=True)
@@ -283,14 +336,16 @@ def _ray_runner(address: str | None, workers: int | None) -> Runner:
 
 
 class _trial_progress:  # noqa: N801  (a context manager used like a function)
-    """A rich progress bar over the sweep's trials (stderr); a no-op when ``enabled`` is false."""
+    """The sweep's progress on stderr: a rich bar on a terminal; elsewhere (a file, a pipe, a CI log) one
+    plain line per finished trial, flushed at once; nothing when ``enabled`` is false."""
 
-    def __init__(self, total: int, done: int, enabled: bool) -> None:
+    def __init__(self, total: int, done: int, enabled: bool, tty: bool | None = None) -> None:
         self.total, self.done, self.enabled = total, done, enabled
+        self.tty = sys.stderr.isatty() if tty is None else tty
         self.bar: Any = None
 
     def __enter__(self) -> Callable[[dict[str, Any]], None]:
-        if self.enabled:
+        if self.enabled and self.tty:
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -304,16 +359,27 @@ class _trial_progress:  # noqa: N801  (a context manager used like a function)
             )
             self.task = self.bar.add_task("sweep", total=self.total, completed=self.done, info="")
             self.bar.start()
+        elif self.enabled and self.done:
+            print(f"sweep: {self.done}/{self.total} trials already done", file=sys.stderr, flush=True)
         return self.advance
 
     def advance(self, rec: dict[str, Any]) -> None:
-        if self.bar is None:
+        if not self.enabled:
             return
+        self.done += 1
         m = rec.get("metrics") or {}
         ret = m.get("mean_return")
         info = f"{rec['key']}: {rec['status']}"
         if isinstance(ret, float) and math.isfinite(ret):
-            info += f" (return {ret:.2f}, satisfaction {m.get('satisfaction', float('nan')):.3f})"
+            sat = m.get("satisfaction")
+            info += f" (return {ret:.2f}" + (f", satisfaction {sat:.3f})" if isinstance(sat, float) else ")")
+        if self.bar is None:
+            wall = rec.get("wall_time_s")
+            took = f" in {wall:.1f} s" if isinstance(wall, float) else ""
+            print(f"sweep: [{self.done}/{self.total}] {info}{took}", file=sys.stderr, flush=True)
+            if rec["status"] != "ok":
+                print(f"sweep: trial {rec['key']} failed: {rec.get('error')}", file=sys.stderr, flush=True)
+            return
         self.bar.update(self.task, advance=1, info=info)
         if rec["status"] != "ok":
             self.bar.console.print(f"[red]trial {rec['key']} failed: {rec.get('error')}")
