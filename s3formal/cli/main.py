@@ -114,7 +114,15 @@ def _parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True, help="run directory: config.json, metrics.csv, checkpoint.pt")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     tr.add_argument("--set", action="append", metavar="FIELD=VALUE", help="set any config field (repeatable)")
-    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument(
+        "--no-progress", action="store_true", help="no progress (a bar on a terminal, else plain lines)"
+    )
+    tr.add_argument(
+        "--progress-every",
+        type=int,
+        metavar="N",
+        help="when stderr is not a terminal: a progress line every N updates (default: about 20 per run)",
+    )
     tr.add_argument(
         "--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)"
     )

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -91,9 +92,44 @@ def run_train(args: argparse.Namespace) -> int:
         for flag in ("env", "method"):
             if _FLAGS[flag] not in given and flag not in given:
                 raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume or in --config)")
-    result = train(cfg, resume=args.resume, progress=not args.no_progress, tensorboard=args.tensorboard)
+    every = getattr(args, "progress_every", None)
+    if every is not None and every < 1:
+        raise ConfigError(f"--progress-every: must be an integer >= 1, got {every}")
+    try:
+        result = train(
+            cfg,
+            resume=args.resume,
+            progress=not args.no_progress,
+            tensorboard=args.tensorboard,
+            progress_every=every,
+        )
+    except KeyboardInterrupt:
+        print(_interrupted(Path(args.out), cfg.total_steps), file=sys.stderr, flush=True)
+        return 130
     print(_summary(cfg.method, result, args.resume))
     return 0
+
+
+def _interrupted(out: Path, total_steps: int) -> str:
+    """What Ctrl-C leaves: the last checkpoint and the command that resumes from it, or that there is none."""
+    import shlex
+
+    import torch
+
+    from s3formal.rl.train import CHECKPOINT
+
+    ckpt = out / CHECKPOINT
+    if not ckpt.is_file():
+        return (
+            f"s3formal: interrupted before the first checkpoint; nothing to resume in {out}: delete it or "
+            "choose another --out to start again"
+        )
+    state = torch.load(ckpt, weights_only=True)
+    resume = f"s3formal train --resume --out {shlex.quote(str(out))} --steps {total_steps}"
+    return (
+        f"s3formal: interrupted; the last checkpoint is {ckpt} (update {int(state['update'])}, step "
+        f"{int(state['global_step']):,}); resume with:\n    {resume}"
+    )
 
 
 def _summary(method: str, result: Any, resumed: bool) -> str:

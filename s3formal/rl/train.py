@@ -23,6 +23,7 @@ import json
 import math
 import os
 import random
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -162,13 +163,19 @@ def _tensorboard_writer_class() -> Any:
 
 
 class _Progress:
-    """A rich progress bar over the updates (on stderr), with the last episodes' mean return and cost."""
+    """Progress over the updates on stderr, with the last episodes' mean return and cost: a rich bar on a
+    terminal; elsewhere (a file, a pipe, a CI log) one plain line every ``every`` updates and at the last,
+    flushed at once (``every`` None: about 20 lines per run)."""
 
-    def __init__(self, total: int, start: int, steps_per_update: int) -> None:
+    def __init__(self, total: int, start: int, steps_per_update: int, every: int | None = None) -> None:
+        self.per, self.total = steps_per_update, total
+        self.every = every if every is not None else max(1, -(-total // 20))
+        self.bar: Any = None
+        if not sys.stderr.isatty():
+            return
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        self.per = steps_per_update
         self.bar = Progress(
             TextColumn("[bold]train"),
             BarColumn(),
@@ -181,14 +188,20 @@ class _Progress:
         self.task = self.bar.add_task("train", total=total, completed=start, info="")
         self.bar.start()
 
-    def advance(self, update: int, rows: list[tuple[int, float, float, int, float]]) -> None:
-        info = f"step {update * self.per}"
+    def advance(self, update: int, rows: list[Row]) -> None:
+        info = f"step {update * self.per:,}"
         if rows:
-            info += f"  return {np.mean([r[1] for r in rows]):.2f}  cost {np.mean([r[2] for r in rows]):.2f}"
-        self.bar.update(self.task, completed=update, info=info)
+            info += f"  return {np.nanmean([r[1] for r in rows]):.2f}"
+            costs = [r[2] for r in rows if math.isfinite(r[2])]
+            info += f"  cost {np.mean(costs):.2f}" if costs else ""
+        if self.bar is not None:
+            self.bar.update(self.task, completed=update, info=info)
+        elif update % self.every == 0 or update == self.total:
+            print(f"train: update {update}/{self.total}  {info}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
-        self.bar.stop()
+        if self.bar is not None:
+            self.bar.stop()
 
 
 def train(
@@ -197,9 +210,11 @@ def train(
     stop_after: int | None = None,
     progress: bool = False,
     tensorboard: bool = False,
+    progress_every: int | None = None,
 ) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.env_id``; ``stop_after`` stops (with a checkpoint) after that many
-    updates in total, as an interruption would (for tests). ``progress`` shows a progress bar on stderr;
+    updates in total, as an interruption would (for tests). ``progress`` shows the progress on stderr (a
+    bar on a terminal, else a line every ``progress_every`` updates);
     ``tensorboard`` also logs every update's statistics and the episodes to ``out/tensorboard`` (it needs
     the tensorboard package: without it a :class:`ConfigError` says so before training starts)."""
     out = Path(cfg.out)
@@ -292,7 +307,7 @@ def train(
     assert cfg.num_steps is not None and cfg.lr is not None
     total = cfg.num_updates
     update = start
-    bar = _Progress(total, start, cfg.batch_size) if progress and start < total else None
+    bar = _Progress(total, start, cfg.batch_size, progress_every) if progress and start < total else None
     writer = writer_cls(str(out / "tensorboard")) if writer_cls is not None else None
     try:
         for update in range(start, total):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.cli.conftest import SMALL, Cli, train_args
+from tests.cli.conftest import ROOT, SMALL, Cli, train_args
 
 
 def test_resume_says_nothing_to_do_or_how_far_it_went(cli: Cli, tmp_path: Path) -> None:
@@ -60,3 +60,39 @@ def test_readme_cost_command_runs(cli: Cli, tmp_path: Path) -> None:
     r = cli(*args, "--steps", "128", "--out", str(tmp_path / "run"), *SMALL)  # the last --steps/--out win
     assert r.returncode == 0, r.stderr
     assert "cost = spec" in r.stdout
+
+
+def test_progress_lines_when_not_a_terminal(cli: Cli, tmp_path: Path) -> None:
+    args = train_args("CartPole-v1", "ppo", tmp_path / "run", steps=640)
+    args.remove("--no-progress")
+    r = cli(*args, "--progress-every", "2")
+    assert r.returncode == 0, r.stderr
+    lines = [x for x in r.stderr.splitlines() if x.startswith("train: ")]
+    assert [x.split()[2] for x in lines] == ["2/5", "4/5", "5/5"]  # every 2 updates, and the last
+    assert lines[-1].startswith("train: update 5/5  step 640") and "\r" not in r.stderr
+
+
+def test_ctrl_c_names_the_checkpoint_and_the_resume_command(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "run"
+    args = train_args("CartPole-v1", "ppo", run, "--set checkpoint_every=1", steps=10**7)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "s3formal", *args], cwd=ROOT, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.monotonic() + 240  # only a guard against a hang: the test waits for a file
+        while not (run / "checkpoint.pt").is_file() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert (run / "checkpoint.pt").is_file()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130
+    assert f"s3formal: interrupted; the last checkpoint is {run / 'checkpoint.pt'} (update " in err
+    assert f"resume with:\n    s3formal train --resume --out {run} --steps 10000000" in err
+    assert "Traceback" not in err
