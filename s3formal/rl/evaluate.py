@@ -29,7 +29,7 @@ import torch
 from s3formal.errors import S3FormalError
 from s3formal.fmt import count
 
-__all__ = ["evaluate_run", "plot_runs", "read_curve"]
+__all__ = ["curve_figure", "evaluate_run", "plot_runs", "read_curve"]
 
 
 def _objects(info: dict[str, Any]) -> dict[str, Any]:
@@ -118,7 +118,12 @@ def evaluate_run(
 
 
 def _episode_cost(
-    source: str, env_cost: float, holds: torch.Tensor, spec: Any, states: torch.Tensor, objects: Any,
+    source: str,
+    env_cost: float,
+    holds: torch.Tensor,
+    spec: Any,
+    states: torch.Tensor,
+    objects: Any,
     scale: float,
 ) -> float:
     """One episode's cost from the run's cost source (s3formal.rl.cost); NaN for ``none``."""
@@ -176,8 +181,22 @@ def _binned(step: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return out
 
 
-def plot_runs(runs: list[str], out: str | os.PathLike[str], bins: int = 50) -> Path:
-    """Episode return and cost against env steps: the mean over the runs (seeds) and its min-max spread."""
+def _run_labels(runs: list[str]) -> list[tuple[str, str]]:
+    """Each run's ``(env_id, method)`` from its config.json (``("?", "?")`` when it has none)."""
+    out = []
+    for r in runs:
+        try:
+            cfg = json.loads((Path(r) / "config.json").read_text(encoding="utf-8"))["config"]
+            out.append((str(cfg["env_id"]), str(cfg["method"])))
+        except (OSError, ValueError, KeyError, TypeError):
+            out.append(("?", "?"))
+    return out
+
+
+def curve_figure(runs: list[str], bins: int = 50) -> Any:
+    """The matplotlib figure of :func:`plot_runs` (not saved; the caller closes it)."""
+    import warnings
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -185,28 +204,58 @@ def plot_runs(runs: list[str], out: str | os.PathLike[str], bins: int = 50) -> P
 
     if not runs:
         raise S3FormalError("plot: give at least one run directory")
+    labels = _run_labels(runs)
+    envs = sorted({e for e, _ in labels})
+    if len(envs) > 1:
+        which = "; ".join(f"{e}: {', '.join(r for r, (re, _) in zip(runs, labels, strict=True) if re == e)}"
+                          for e in envs)  # fmt: skip
+        raise S3FormalError(f"plot: the runs are on different envs ({which}); plot one env at a time")
     curves = [read_curve(r) for r in runs]
     if all(c[0].size == 0 for c in curves):
         raise S3FormalError("plot: the runs have no finished episodes yet")
     end = max(float(c[0].max()) for c in curves if c[0].size)
     grid = np.linspace(end / bins, end, bins)
+    methods = list(dict.fromkeys(m for _, m in labels))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, k, label in ((axes[0], 1, "episode return"), (axes[1], 2, "episode cost")):
-        ys = np.stack([_binned(c[0], c[k], grid) for c in curves])
-        with np.errstate(all="ignore"):
-            import warnings
-
+        for method in methods:  # one curve per method: the mean over its runs (seeds), and their spread
+            group = [c for c, (_, m) in zip(curves, labels, strict=True) if m == method]
+            ys = np.stack([_binned(c[0], c[k], grid) for c in group])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # bins before any episode ended: NaN
                 mean, lo, hi = np.nanmean(ys, 0), np.nanmin(ys, 0), np.nanmax(ys, 0)
-        ax.plot(grid, mean, label=f"mean of {len(runs)} run{'s' if len(runs) > 1 else ''}")
-        if len(runs) > 1:
-            ax.fill_between(grid, lo, hi, alpha=0.25, label="min-max")
+            # markers where a curve has few points: few bins after the first episode ended, or few episodes
+            sparse = int(np.isfinite(mean).sum()) <= 12 or sum(c[0].size for c in group) <= 25
+            name = (
+                f"{method} ({count(len(group), 'run')})"
+                if len(group) > 1
+                else f"{method}: {_short(runs, labels, method)}"
+            )
+            (line,) = ax.plot(grid, mean, marker="o" if sparse else None, markersize=4, label=name)
+            if len(group) > 1:
+                ax.fill_between(grid, lo, hi, alpha=0.2, color=line.get_color(), label=f"{method} min-max")
+        if not np.isfinite(np.concatenate([c[k] for c in curves])).any():
+            ax.text(0.5, 0.5, "not recorded (no cost)", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{envs[0]}: {', '.join(methods)}, {count(len(runs), 'run')}")
     fig.tight_layout()
+    return fig
+
+
+def _short(runs: list[str], labels: list[tuple[str, str]], method: str) -> str:
+    return next(Path(r).name for r, (_, m) in zip(runs, labels, strict=True) if m == method)
+
+
+def plot_runs(runs: list[str], out: str | os.PathLike[str], bins: int = 50) -> Path:
+    """Episode return and cost against env steps, one curve per method (the mean over its runs, e.g.
+    seeds, and their min-max spread), with a legend and a title naming the env; markers where a curve has
+    few points (runs whose episodes all end in a few bins). Runs on different envs are refused."""
+    import matplotlib.pyplot as plt
+
+    fig = curve_figure(runs, bins)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
