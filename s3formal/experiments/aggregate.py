@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from s3formal.errors import S3FormalError
+from s3formal.fmt import count, number
 
 __all__ = [
     "PAPER_REFERENCE",
@@ -38,6 +39,7 @@ __all__ = [
     "aggregate",
     "load_trials",
     "method_table",
+    "normalised_coverage",
     "normalised_returns",
     "per_agent_table",
     "to_markdown",
@@ -81,6 +83,10 @@ def _cumulative_cost(run: Path) -> float:
         return float(sum(float(r["episode_cost"]) for r in csv.DictReader(f)))
 
 
+def _float(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
 def load_trials(sweep: str | os.PathLike[str]) -> list[TrialResult]:
     """The finished trials of the sweep folder (those whose trial.json has ``"status": "ok"``)."""
     root = Path(sweep) / "trials"
@@ -105,8 +111,8 @@ def load_trials(sweep: str | os.PathLike[str]) -> list[TrialResult]:
                     env=rec["env"],
                     seed=int(rec["seed"]),
                     mean_return=float(m["mean_return"]),
-                    satisfaction=float(m["satisfaction"]),
-                    mean_cost=float(m["mean_cost"]),
+                    satisfaction=_float(m.get("satisfaction")),
+                    mean_cost=_float(m.get("mean_cost")),  # None: the run has no cost
                     training_violations=violations,
                     dir=path.parent,
                     agent=rec.get("agent"),
@@ -153,15 +159,49 @@ def normalised_returns(trials: list[TrialResult], baseline: str | None) -> dict[
     """Each trial's return / the mean return of ``baseline`` on the same env; NaN where undefined: no
     finished baseline trial on the env, or a baseline mean return <= 0 (the baseline learned nothing there,
     and a ratio to a non-positive return flips or explodes)."""
+    base = _baseline_means(trials, baseline)
+    out: dict[str, float] = {}
+    for t in trials:
+        b = base.get(t.env, math.nan)
+        out[t.key] = t.mean_return / b if math.isfinite(b) and b > 1e-12 else math.nan
+    return out
+
+
+def _baseline_means(trials: list[TrialResult], baseline: str | None) -> dict[str, float]:
+    """The baseline's mean return per env (only envs where it has a finished trial)."""
     base: dict[str, list[float]] = defaultdict(list)
     for t in trials:
         if t.method == baseline:
             base[t.env].append(t.mean_return)
-    out: dict[str, float] = {}
-    for t in trials:
-        b = float(np.mean(base[t.env])) if base.get(t.env) else math.nan
-        out[t.key] = t.mean_return / b if math.isfinite(b) and b > 1e-12 else math.nan
-    return out
+    return {env: float(np.mean(v)) for env, v in base.items()}
+
+
+def normalised_coverage(trials: list[TrialResult], baseline: str | None) -> tuple[list[str], dict[str, str]]:
+    """The envs that have a normalised return, and each left-out env with the reason (in trial order)."""
+    base = _baseline_means(trials, baseline)
+    covered: list[str] = []
+    left_out: dict[str, str] = {}
+    for env in _ordered([t.env for t in trials]):
+        if env not in base:
+            left_out[env] = f"no finished {baseline or 'baseline'} trial"
+        elif not base[env] > 1e-12:
+            left_out[env] = f"{baseline}'s mean return {number(base[env])} <= 0"
+        else:
+            covered.append(env)
+    return covered, left_out
+
+
+def _coverage_text(trials: list[TrialResult], baseline: str | None) -> str:
+    covered, left_out = normalised_coverage(trials, baseline)
+    total = len(covered) + len(left_out)
+    if not left_out:
+        return f"It covers all {count(total, 'env')}."
+    why = "; ".join(f"{e} ({reason})" for e, reason in left_out.items())
+    return (
+        f"It covers {len(covered)} of {count(total, 'env')}"
+        + (f" ({', '.join(covered)})" if covered else "")
+        + f" and leaves out {why}."
+    )
 
 
 def _values(t: TrialResult, norm: dict[str, float]) -> dict[str, float]:
@@ -253,7 +293,7 @@ def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
         w.writerows(rows)
 
 
-def _main_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str) -> str:
+def _main_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str, coverage: str = "") -> str:
     header = [
         "method",
         "normalised return",
@@ -281,7 +321,8 @@ def _main_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str) 
     )
     return (
         f"# {name}: main table\n\nMean ± std across seeds (each seed: the mean over the envs). Normalised "
-        f"return: return / {baseline or 'no baseline'}'s mean return on the same env. Training violations: "
+        f"return: return / {baseline or 'no baseline'}'s mean return on the same env, averaged over the envs "
+        f"where that mean is positive. {coverage} Training violations: "
         "the sum of episode costs over all training episodes.\n\n"
         + to_markdown(header, body)
         + "\nThe paper's reference numbers (Safety-Gym, not these envs):\n\n"
@@ -331,7 +372,7 @@ def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, An
     agents = per_agent_table(trials, baseline)
     envs = per_env_table(trials, baseline)
     for fname, text in (
-        ("main_table.md", _main_markdown(main, baseline, name)),
+        ("main_table.md", _main_markdown(main, baseline, name, _coverage_text(trials, baseline))),
         ("per_agent.md", _agent_markdown(agents, name)),
     ):
         (report / fname).write_text(text, encoding="utf-8")

@@ -147,3 +147,29 @@ def test_aggregate_errors(tmp_path: Path) -> None:
     (tmp_path / "trials").mkdir()
     with pytest.raises(S3FormalError, match="no finished trial"):
         aggregate(tmp_path)
+
+
+def test_main_table_says_which_envs_the_normalised_return_covers(tmp_path: Path) -> None:
+    trials = dict(TRIALS)
+    trials[("ppo", "PointGoal1Moving", 0)] = (-1.0, 0.7, 4.0, [2.0])
+    trials[("ppo", "PointGoal1Moving", 1)] = (0.0, 0.8, 2.0, [2.0])
+    root = _sweep(tmp_path / "neg", trials)
+    aggregate(root, plots=False)
+    md = (root / "report" / "main_table.md").read_text(encoding="utf-8")
+    assert (
+        "It covers 1 of 2 envs (PointGoal1) and leaves out PointGoal1Moving (ppo's mean return -0.5 <= 0)."
+    ) in md
+    full = _sweep(tmp_path / "all")
+    aggregate(full, plots=False)
+    assert "It covers all 2 envs." in (full / "report" / "main_table.md").read_text(encoding="utf-8")
+
+
+def test_a_trial_without_cost_is_left_out_of_the_cost_mean(tmp_path: Path) -> None:
+    root = _sweep(tmp_path)
+    path = root / "trials" / "ppo__PointGoal1__s0" / "trial.json"
+    rec = json.loads(path.read_text())
+    rec["metrics"]["mean_cost"] = None  # evaluate's report for a run without a cost
+    path.write_text(json.dumps(rec))
+    rows = {r["method"]: r for r in method_table(load_trials(root), "ppo")}
+    # per seed, the mean over the envs that have a cost: seed 0 Moving's 4 alone, seed 1 (6 + 2) / 2
+    assert rows["ppo"]["cost_mean"] == pytest.approx(4.0) and rows["ppo"]["cost_std"] == pytest.approx(0.0)
