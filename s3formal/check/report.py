@@ -11,11 +11,57 @@ from pathlib import Path
 from typing import Any
 
 from s3formal.check.findings import Finding, Report
+from s3formal.errors import SpecError
 from s3formal.jsonio import dumps
 
 
+def _position(report: Report, name: str) -> dict[str, Any]:
+    """Where a constraint stands: ``{"constraint", "file", "line", "col"}`` (no line/col if unknown)."""
+    out: dict[str, Any] = {"constraint": name, "file": report.spec.filename}
+    try:
+        c = report.spec.constraint(name)
+    except KeyError:
+        return out
+    return {**out, "line": c.span.line, "col": c.span.col}
+
+
 def to_json(report: Report) -> str:
-    return dumps(report.to_json())
+    """The contract's JSON report; each finding also carries the ``file``, ``line`` and ``col`` of its
+    first constraint and ``locations``: one ``{"constraint", "file", "line", "col"}`` per constraint
+    involved (``constraints``, then ``implied_by``), as the text and SARIF forms locate them."""
+    data = report.to_json()
+    for f, out in zip(report.findings, data["findings"], strict=True):
+        locs = [_position(report, n) for n in [*f.constraints, *(f.implied_by or [])]]
+        first = locs[0] if locs else {"file": report.spec.filename}
+        out.update({k: first[k] for k in ("file", "line", "col") if k in first}, locations=locs)
+    return dumps(data)
+
+
+def error_json(err: SpecError) -> str:
+    """A spec that could not be read, as ``check --format json`` reports it (exit status 2)."""
+    error = {"file": err.filename, "line": err.line, "col": err.col, "message": err.message}
+    return dumps({"spec": None, "status": "error", "findings": [], "error": error})
+
+
+def error_sarif(err: SpecError) -> str:
+    """A spec that could not be read, as a SARIF log with one ``spec-error`` result at its position."""
+    uri = Path(err.filename).as_posix()
+    region: dict[str, Any] = {"startLine": err.line, "startColumn": err.col}
+    if err.source_line:
+        region["snippet"] = {"text": err.source_line}
+    result = {
+        "ruleId": "spec-error",
+        "level": "error",
+        "message": {"text": err.message},
+        "locations": [{"physicalLocation": {"artifactLocation": {"uri": uri}, "region": region}}],
+    }
+    rule = {
+        "id": "spec-error",
+        "name": "spec-error",
+        "shortDescription": {"text": "The spec could not be read (a syntax, name or type error)."},
+        "defaultConfiguration": {"level": "error"},
+    }
+    return dumps(_sarif_log([rule], [result], {"status": "error"}))
 
 
 def _where(report: Report, name: str) -> list[str]:
@@ -96,8 +142,6 @@ def _location(report: Report, name: str) -> dict[str, Any] | None:
 
 def to_sarif(report: Report) -> str:
     """The report as a SARIF 2.1.0 log."""
-    from s3formal import __version__
-
     rules = [
         {
             "id": kind,
@@ -121,21 +165,16 @@ def to_sarif(report: Report) -> str:
         if len(locs) > 1:
             result["relatedLocations"] = [dict(loc, id=i) for i, loc in enumerate(locs[1:], start=1)]
         results.append(result)
-    log = {
+    properties = {"spec": report.spec.name, "status": report.status, "counts": report.counts}
+    return dumps(_sarif_log(rules, results, properties))
+
+
+def _sarif_log(rules: list[dict[str, Any]], results: list[dict[str, Any]], properties: dict[str, Any]) -> Any:
+    from s3formal import __version__
+
+    driver = {"name": "s3formal check", "version": __version__, "rules": rules}
+    return {
         "$schema": SARIF_SCHEMA,
         "version": "2.1.0",
-        "runs": [
-            {
-                "tool": {
-                    "driver": {
-                        "name": "s3formal check",
-                        "version": __version__,
-                        "rules": rules,
-                    }
-                },
-                "results": results,
-                "properties": {"spec": report.spec.name, "status": report.status, "counts": report.counts},
-            }
-        ],
+        "runs": [{"tool": {"driver": driver}, "results": results, "properties": properties}],
     }
-    return dumps(log)

@@ -212,7 +212,15 @@ def _cmd_check(args: argparse.Namespace) -> int:
         counts[name.strip()] = int(value)
     if not args.timeout > 0:
         raise ConfigError(f"--timeout must be a positive number of seconds, got {args.timeout:g}")
-    spec = load_spec(args.spec)
+    try:
+        spec = load_spec(args.spec)
+    except SpecError as err:
+        if args.format == "text":
+            raise
+        from s3formal.check.report import error_json, error_sarif
+
+        sys.stdout.write((error_json(err) if args.format == "json" else error_sarif(err)) + "\n")
+        return EXIT_SPEC
     report = check_spec(spec, counts, args.timeout)
     render = {"json": lambda r: to_json(r) + "\n", "sarif": lambda r: to_sarif(r) + "\n", "text": to_text}
     sys.stdout.write(render[args.format](report))
