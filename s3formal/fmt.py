@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
-__all__ = ["count", "did_you_mean", "number"]
+__all__ = ["count", "did_you_mean", "number", "unknown_env"]
 
 
 def count(n: int, word: str, plural: str | None = None) -> str:
@@ -25,3 +25,22 @@ def did_you_mean(word: str, options: Iterable[str]) -> str:
     """``"; did you mean 'x'?"`` for the option closest to a misspelt ``word``, or ``""`` if none is."""
     close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
     return f"; did you mean '{close[0]}'?" if close else ""
+
+
+def unknown_env(env_id: str) -> str | None:
+    """Why gymnasium cannot make ``env_id``, in its own words (with its "Did you mean" suggestion and the
+    versions it has), or ``None`` if it can (registered, or ``module:Id`` whose module registers it).
+    Imports gymnasium (and registers s3formal's ids)."""
+    import gymnasium as gym
+
+    import s3formal.envs  # noqa: F401  (registers the s3formal/ ids)
+
+    if env_id in gym.registry:
+        return None
+    try:
+        gym.spec(env_id)  # "module:Id-v0" imports the module that registers it
+    except gym.error.Error as err:
+        return f"{env_id!r} is not a registered gymnasium environment: {err}"
+    except ImportError as err:
+        return f"{env_id!r}: cannot import the module that registers it: {err}"
+    return None

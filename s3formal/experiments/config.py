@@ -31,6 +31,7 @@ from s3formal.experiments.entries import (
     Trial,  # noqa: F401  (re-exported)
     ValuesConfig,
 )
+from s3formal.fmt import did_you_mean, unknown_env
 from s3formal.rl.config import METHODS, TrainConfig, resolve
 
 __all__ = [*entries.__all__, "load_experiment", "parse_experiment"]  # the entries are re-exported
@@ -59,7 +60,8 @@ def parse_experiment(raw: dict[str, Any], path: Path, check_envs: bool = True) -
 
     unknown = sorted(set(raw) - _TOP_KEYS)
     if unknown:
-        raise fail(unknown[0], f"unknown field (known: {', '.join(sorted(_TOP_KEYS))})")
+        hint = did_you_mean(unknown[0], _TOP_KEYS)
+        raise fail(unknown[0], f"unknown field{hint} (known: {', '.join(sorted(_TOP_KEYS))})")
     name = raw.get("name")
     if not isinstance(name, str) or not _NAME.match(name):
         raise fail("name", f"must be a name of letters, digits, '_', '-', '.', '+', got {name!r}")
@@ -140,7 +142,7 @@ def _overrides(v: Any, name: str, fail: Fail) -> dict[str, Any]:
         if k in RESERVED:
             raise fail(f"{name}.{k}", "is set by the sweep for each trial and cannot be overridden")
         if k not in fields:
-            raise fail(f"{name}.{k}", "unknown TrainConfig field")
+            raise fail(f"{name}.{k}", f"unknown TrainConfig field{did_you_mean(k, fields)}")
     if "env_kwargs" in d:
         _table(d["env_kwargs"], f"{name}.env_kwargs", fail)
     return d
@@ -211,7 +213,7 @@ def _parse_envs(v: Any, base: Path, fail: Fail, check_envs: bool) -> tuple[EnvEn
         if not isinstance(env_id, str) or not env_id:
             raise fail(f"{where}.id", "must be a gymnasium environment id")
         if ids is not None and env_id not in ids:
-            raise fail(f"{where}.id", f"{env_id!r} is not a registered environment id")
+            raise fail(f"{where}.id", unknown_env(env_id) or f"{env_id!r} is not a registered environment id")
         spec = item.get("spec")
         if not isinstance(spec, str) or not spec:
             raise fail(f"{where}.spec", "must be the path of a .s3 spec file")

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from s3formal.errors import SpecError
+from s3formal.fmt import did_you_mean
 from s3formal.lang import ir
 from s3formal.lang.parser import parse
 
@@ -213,7 +214,8 @@ class _Resolver:
                 return self.consts[e.id]
             if e.id in self.declared:
                 raise self.error(f"{what} may use only numbers and constants, not '{e.id}'", span)
-            raise self.error(f"unknown name '{e.id}' (constants must be declared before use)", span)
+            hint = did_you_mean(e.id, self.consts)
+            raise self.error(f"unknown name '{e.id}' (constants must be declared before use){hint}", span)
         if isinstance(e, ir.Inf):
             raise self.error("'inf' may only be used as a norm order or a domain bound", span)
         if isinstance(e, ir.Neg):
@@ -385,7 +387,8 @@ class _Resolver:
             )
         if e.id in self.declared:
             raise self.error(f"'{e.id}' is a constraint, not a value", e.span)
-        raise self.error(f"unknown name '{e.id}'", e.span)
+        known = [*self.bound, *self.consts, *self.states, *self.objects, *self.sets]
+        raise self.error(f"unknown name '{e.id}'{did_you_mean(e.id, known)}", e.span)
 
     def binop(self, e: ir.BinOp) -> tuple[ir.Expr, ir.Type]:
         lhs, lt = self.expr(e.lhs)

@@ -248,6 +248,13 @@ def train(
     spec_cost = SpecCost(source, cfg.constraint_scale)
     obs_space, act_space = envs.single_observation_space, envs.single_action_space
     obs_dim = int(obs_space.shape[0]) if obs_space.shape else 0
+    if len(obs_space.shape or ()) != 1:
+        envs.close()
+        raise ConfigError(
+            f"env_id: {cfg.env_id}'s observations are {obs_space}, not a vector: specs read obs[i] and the "
+            "networks take a flat Box; register the env wrapped in gymnasium.wrappers.FlattenObservation "
+            "(one-hot for Discrete, flat for Dict and Tuple) and train on that id"
+        )
     if spec.spec.obs_size > obs_dim:
         raise ConfigError(
             f"spec: {cfg.spec} reads obs[{spec.spec.obs_size - 1}] but {cfg.env_id} has {obs_dim}"

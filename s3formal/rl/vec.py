@@ -26,6 +26,7 @@ import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from s3formal.errors import ConfigError
+from s3formal.fmt import unknown_env
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.normalize import RunningNorm
 
@@ -43,8 +44,9 @@ def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None =
     import s3formal.envs  # noqa: F401  (registers the s3formal/ ids)
 
     kwargs = dict(env_kwargs or {})
-    if env_id not in gym.registry:
-        raise ConfigError(f"env_id: {env_id!r} is not a registered gymnasium environment")
+    problem = unknown_env(env_id)
+    if problem is not None:
+        raise ConfigError(f"env_id: {problem}")
     try:
         gym.make(env_id, **kwargs).close()
     except TypeError as err:
