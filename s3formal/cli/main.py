@@ -25,14 +25,27 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"s3formal {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    ev = sub.add_parser("eval", help="evaluate a spec on states read from a JSONL file")
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate a spec on states read from a JSONL file",
+        epilog="exit status:\n"
+        "  0  every line was evaluated (whatever the verdicts)\n"
+        "  1  some line could not be read or evaluated (its output line is an error)\n"
+        "  2  the spec could not be read, or an option or a file is invalid",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ev.add_argument("spec", help="the .s3 spec file")
     ev.add_argument("--input", "-i", default="-", help="JSONL input, one state per line ('-': stdin)")
     ev.add_argument("--output", "-o", default="-", help="where to write the results ('-': stdout)")
     ev.add_argument(
         "--format", choices=("json", "text"), default="text", help="output format (default: text)"
     )
-    ev.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    ev.add_argument(
+        "--dtype",
+        choices=("float64", "float32"),
+        default="float64",
+        help="the float type of the evaluation (default: float64; float32 is faster, less precise)",
+    )
     ev.add_argument("--no-distance", action="store_true", help="skip the distance to the feasible set")
 
     ck = sub.add_parser("check", help="check a spec with Z3: contradictory, vacuous, redundant constraints")
@@ -89,10 +102,15 @@ def _parser() -> argparse.ArgumentParser:
         "--limit", type=int, default=256, metavar="N", help="most clauses/disjuncts per normal form (256)"
     )
 
-    pr = sub.add_parser("print", help="parse a spec and print it back in canonical form")
-    pr.add_argument("spec")
+    pr = sub.add_parser("print", help="parse a spec and print it back in canonical form, comments kept")
+    pr.add_argument("spec", help="the .s3 spec file")
 
     tr = sub.add_parser("train", help="train an RL agent (PPO, PPO-Lag, TRPO, TRPO-Lag, A2C, System III)")
+    tr.add_argument(
+        "--help-fields",
+        action=_HelpFields,
+        help="list every configuration field with its default and meaning, and exit",
+    )
     tr.add_argument(
         "--config", help="a TOML file of configuration fields (a table [train] or top level); flags win"
     )
@@ -138,6 +156,11 @@ def _parser() -> argparse.ArgumentParser:
         "--no-filter", action="store_true", help="act without the run's look-ahead filter (the policy alone)"
     )
 
+    en = sub.add_parser("envs", help="list the s3formal/ gymnasium ids with their spaces and shipped specs")
+    en.add_argument(
+        "--format", choices=("json", "text"), default="text", help="output format (default: text)"
+    )
+
     pl = sub.add_parser("plot", help="learning curves (episode return and cost vs step) of runs")
     pl.add_argument("runs", nargs="+", help="run directories (e.g. one per seed): mean and spread")
     pl.add_argument("--out", required=True, help="the image to write (.png)")
@@ -146,6 +169,25 @@ def _parser() -> argparse.ArgumentParser:
 
     add_experiment_parsers(sub)  # experiment CONFIG, aggregate DIR
     return p
+
+
+class _HelpFields(argparse.Action):
+    """``train --help-fields``: print the configuration fields and exit (like --help: no --out needed)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
+        from s3formal.rl.fields import format_fields
+
+        sys.stdout.write(format_fields())
+        parser.exit()
+
+
+def _cmd_envs(args: argparse.Namespace) -> int:
+    from s3formal.cli.envs_cmd import run_envs
+
+    return run_envs(args)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -269,6 +311,7 @@ COMMANDS = {
     "train": _cmd_train,
     "evaluate": _cmd_evaluate,
     "plot": _cmd_plot,
+    "envs": _cmd_envs,
     "experiment": _cmd_experiment,
     "aggregate": _cmd_aggregate,
 }

@@ -1,0 +1,94 @@
+"""What each training configuration field means, for ``s3formal train --help-fields`` (no torch import).
+
+Every field of :class:`~s3formal.rl.config.TrainConfig` has an entry (a test checks it); the defaults are
+read from the dataclass and :data:`~s3formal.rl.config.METHOD_DEFAULTS`, never repeated here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from s3formal.rl.config import ALIASES, METHOD_DEFAULTS, TrainConfig
+
+__all__ = ["FIELD_HELP", "format_fields"]
+
+FIELD_HELP: dict[str, str] = {
+    "env_id": "gymnasium environment id (--env)",
+    "spec": "the .s3 safety spec (--spec); optional for plain methods",
+    "method": "ppo, ppo-lag, trpo, trpo-lag, a2c or system3 (--method)",
+    "total_steps": "env steps in total, all envs together (--steps)",
+    "seed": "random seed of torch, numpy and the envs (env i: seed + i)",
+    "out": "the run directory (--out)",
+    "env_kwargs": "keyword arguments of gymnasium.make, e.g. {\"delay\": 5}",
+    "num_envs": "parallel envs (a SyncVectorEnv)",
+    "num_steps": "rollout length per env and update",
+    "lr": "Adam learning rate (TRPO: the critic's)",
+    "anneal_lr": "anneal the learning rate linearly to 0",
+    "gamma": "discount factor",
+    "gae_lambda": "GAE lambda",
+    "hidden": "hidden layer widths of the policy and critics",
+    "norm_obs": "running normalisation of the observations",
+    "norm_adv": "normalise the advantages per minibatch",
+    "max_grad_norm": "gradient-norm clip",
+    "ent_coef": "entropy bonus coefficient",
+    "vf_coef": "value loss coefficient",
+    "update_epochs": "PPO: epochs over each rollout",
+    "num_minibatches": "PPO: minibatches per epoch (must divide num_envs * num_steps)",
+    "clip_coef": "PPO: ratio clip epsilon",
+    "clip_vloss": "PPO: clip the value loss",
+    "target_kl": "PPO: stop an update's epochs early past this KL (null: never)",
+    "max_kl": "TRPO: trust-region KL bound",
+    "cg_iters": "TRPO: conjugate-gradient iterations",
+    "cg_damping": "TRPO: Fisher damping",
+    "backtrack_iters": "TRPO: line-search steps",
+    "backtrack_coef": "TRPO: line-search shrink factor",
+    "critic_epochs": "TRPO: critic epochs per update",
+    "cost": "the cost: auto (the env's info['cost'], else the spec's), env, spec (1 per violating step), "
+    "spec-graded (1 - exp(-dist / constraint_scale)) (--cost)",
+    "cost_limit": "Lagrangian methods: the episode cost limit d",
+    "lagrange": "Lagrangian methods: the multiplier's update, adam or pid",
+    "lagrangian_init": "Lagrangian methods: the multiplier's initial value",
+    "lagrangian_lr": "Lagrangian methods: the multiplier's Adam learning rate",
+    "pid_kp": "lagrange = pid: proportional gain",
+    "pid_ki": "lagrange = pid: integral gain",
+    "pid_kd": "lagrange = pid: derivative gain",
+    "base": "System III: the policy update it runs on, ppo or a2c",
+    "constraint_weight": "System III: lambda of the constraint loss",
+    "model_beta": "System III: beta of the forward model's loss",
+    "model_hidden": "System III: hidden layer widths of the forward model",
+    "constraint_reward": "System III: r_c, graded, binary or margin",
+    "constraint_scale": "the scale of r_c = exp(-dist / scale) (and of the spec-graded cost)",
+    "ignore_env_reward": "System III: train on r_c alone",
+    "constraint_shift": "System III: r = r_e + r_c - shift (1: the penalty form)",
+    "lookahead": "action filter: off, model (System III's forward model) or exact (the grid's)",
+    "lookahead_samples": "look-ahead: candidate actions per step (Box action spaces)",
+    "lookahead_horizon": "look-ahead model: predicted steps with the candidate action held",
+    "checkpoint_every": "updates between checkpoints",
+    "device": "torch device: cpu or cuda[:N]",
+    "threads": "torch threads for the run (0: torch's default)",
+}
+
+
+def _default(f: dataclasses.Field) -> str:  # type: ignore[type-arg]
+    if f.name in METHOD_DEFAULTS["ppo"]:
+        return "by method: " + ", ".join(f"{m} {d[f.name]:g}" for m, d in METHOD_DEFAULTS.items())
+    value = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+    if isinstance(value, tuple):
+        value = list(value)
+    return "null" if value is None else str(value).lower() if isinstance(value, bool) else repr(value)
+
+
+def format_fields() -> str:
+    """Every configuration field, its default and its meaning, one per line (``--help-fields``)."""
+    flags = {name: alias for alias, name in ALIASES.items()}
+    rows = []
+    for f in dataclasses.fields(TrainConfig):
+        name = f.name + (f" (or {flags[f.name]})" if f.name in flags else "")
+        rows.append((name, _default(f), FIELD_HELP.get(f.name, "")))
+    width = max(len(r[0]) for r in rows) + 2
+    head = (
+        "Training configuration fields: set them with --set FIELD=VALUE (JSON values) or in --config "
+        "FILE.toml.\n\n"
+    )
+    lines = [f"{name:<{width}}{meaning}\n{'':<{width}}default: {default}" for name, default, meaning in rows]
+    return head + "\n".join(lines) + "\n"
