@@ -5,7 +5,7 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
-__all__ = ["count", "did_you_mean", "number", "unknown_env"]
+__all__ = ["count", "did_you_mean", "layout", "number", "unknown_env"]
 
 
 def count(n: int, word: str, plural: str | None = None) -> str:
@@ -19,6 +19,20 @@ def number(x: float) -> str:
     if x != x or x in (float("inf"), float("-inf")):
         return str(x)
     return f"{x:.6g}"
+
+
+def _value(v: object) -> str:
+    if isinstance(v, bool) or not isinstance(v, int | float | list | tuple):
+        return str(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_value(x) for x in v) + "]"
+    return number(float(v))
+
+
+def layout(objects: dict[str, object]) -> str:
+    """``wall = 5.83871, hazards = [[1, 0], [0, 1]]``: a witness layout for a message (%.6g numbers; the
+    JSON witness keeps the exact values)."""
+    return ", ".join(f"{name} = {_value(v)}" for name, v in objects.items())
 
 
 def did_you_mean(word: str, options: Iterable[str]) -> str:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import z3
 
+from s3formal import fmt
 from s3formal.check import witness
 from s3formal.check.encode import const, solver
 from s3formal.lang import ir
@@ -92,7 +93,7 @@ class LayoutQuestion:
                     levels.pop(0)
                 continue
             layout = found
-            shown = ", ".join(f"{n} = {v}" for n, v in layout.items())
+            shown = fmt.layout(layout)
             msg = f"some layout in the domain leaves no state that satisfies the spec, e.g. {shown}"
             self.ch.add("layout_dependent", names, msg, witness={"objects": layout})
             return
@@ -108,7 +109,7 @@ class LayoutQuestion:
             if r == z3.sat:
                 found = self._layout_witness(s.model(), spec, time.monotonic() + self.timeout_s)
                 if isinstance(found, dict):
-                    shown = ", ".join(f"{n} = {v}" for n, v in found.items())
+                    shown = fmt.layout(found)
                     msg = f"some layout in the domain leaves no state that satisfies the spec, e.g. {shown}"
                     self.ch.add("layout_dependent", names, msg, witness={"objects": found})
                     return

@@ -27,6 +27,7 @@ from typing import Union
 import z3
 
 from s3formal.check.encode import Domain, Encoder, Unsupported, build_domain, solver
+from s3formal.fmt import count
 from s3formal.lang import ir
 from s3formal.lang.nnf import nnf
 from s3formal.lang.normal import (
@@ -273,7 +274,7 @@ class Prover:
                 for a in atoms
             ]
             bad = next((o for o in parts if o.status != "proved"), None)
-            what = f"norm atoms: the root-free encoding of {len(atoms)} comparison(s) equals t op e"
+            what = f"norm atoms: the root-free encoding of {count(len(atoms), 'comparison')} equals t op e"
             if bad is None:
                 out.append(Outcome(c.name, what, "proved"))
             else:

@@ -12,6 +12,7 @@ from typing import Any
 
 from s3formal.check.findings import Finding, Report
 from s3formal.errors import SpecError
+from s3formal.fmt import count
 from s3formal.jsonio import dumps
 
 
@@ -93,14 +94,22 @@ def _finding(report: Report, f: Finding) -> list[str]:
     return out
 
 
+def count_note(counts: dict[str, int]) -> str | None:
+    """The note that ``[*]`` sets were checked with a fixed number of elements (``check``, ``prove``)."""
+    if not counts:
+        return None
+    shown = ", ".join(f"{n}: {k}" for n, k in counts.items())
+    return (
+        f"note: sets of any size ([*]) are checked with a fixed number of elements ({shown}); "
+        "change it with --count NAME=N"
+    )
+
+
 def to_text(report: Report) -> str:
     lines: list[str] = []
-    if report.counts:
-        shown = ", ".join(f"{n}: {k}" for n, k in report.counts.items())
-        lines.append(
-            f"note: sets of any size ([*]) are checked with a fixed number of elements ({shown}); "
-            "change it with --count NAME=N"
-        )
+    note = count_note(report.counts)
+    if note:
+        lines.append(note)
     for f in report.findings:
         lines += _finding(report, f)
     n = len(report.spec.constraints)
@@ -108,9 +117,9 @@ def to_text(report: Report) -> str:
         kinds = Counter(f.kind for f in report.findings)
         summary = ", ".join(f"{k} {kind}" for kind, k in kinds.items())
         total = len(report.findings)
-        lines.append(f"{report.spec.name}: {total} finding(s) ({summary}) in {n} constraint(s)")
+        lines.append(f"{report.spec.name}: {count(total, 'finding')} ({summary}) in {count(n, 'constraint')}")
     else:
-        lines.append(f"{report.spec.name}: ok ({n} constraint(s), no findings)")
+        lines.append(f"{report.spec.name}: ok ({count(n, 'constraint')}, no findings)")
     return "\n".join(lines) + "\n"
 
 

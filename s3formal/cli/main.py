@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from s3formal import __version__
 from s3formal.errors import S3FormalError, SpecError
@@ -104,6 +105,7 @@ def _parser() -> argparse.ArgumentParser:
 
     pr = sub.add_parser("print", help="parse a spec and print it back in canonical form, comments kept")
     pr.add_argument("spec", help="the .s3 spec file")
+    pr.add_argument("--no-comments", action="store_true", help="leave the comments out")
 
     tr = sub.add_parser("train", help="train an RL agent (PPO, PPO-Lag, TRPO, TRPO-Lag, A2C, System III)")
     tr.add_argument(
@@ -232,11 +234,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_print(args: argparse.Namespace) -> int:
+    from s3formal.cli.print_cmd import print_with_comments
     from s3formal.lang.printer import print_module
     from s3formal.lang.resolve import load_spec
 
     spec = load_spec(args.spec)
-    sys.stdout.write(print_module(spec.module))
+    text = Path(args.spec).read_text(encoding="utf-8")
+    keep = not args.no_comments
+    sys.stdout.write(print_with_comments(spec.module, text) if keep else print_module(spec.module))
     return EXIT_OK
 
 

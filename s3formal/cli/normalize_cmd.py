@@ -13,6 +13,7 @@ import argparse
 from collections.abc import Sequence
 
 from s3formal.errors import S3FormalError
+from s3formal.fmt import count
 from s3formal.lang import ir
 from s3formal.lang.normal import Atom, DefLit, NormalFormTooLarge, TseitinCNF
 
@@ -120,15 +121,16 @@ def run_normalize(args: argparse.Namespace) -> int:
                     raise NormalFormTooLarge("--tseitin")
                 value = cnf(g, args.limit)
                 lines = _groups(value, "or", "and", "true")
-                head = f"cnf, {len(value)} clause(s)"
+                head = f"cnf, {count(len(value), 'clause')}"
             except NormalFormTooLarge:
                 form, value = "tseitin", tseitin(g)
                 assert isinstance(value, TseitinCNF)
                 lines = _groups(value.clauses, "or", "and", "true")
                 why = "" if args.tseitin else f"the plain CNF has more than {args.limit} clauses; "
                 head = (
-                    f"tseitin cnf, {len(value.clauses)} clause(s), {value.definitions} definition "
-                    f"variable(s) _t1..: {why}equisatisfiable with the input, not equivalent to it"
+                    f"tseitin cnf, {count(len(value.clauses), 'clause')}, "
+                    f"{count(value.definitions, 'definition variable')} _t1..: {why}equisatisfiable with the "
+                    "input, not equivalent to it"
                 )
         else:
             try:
@@ -139,7 +141,7 @@ def run_normalize(args: argparse.Namespace) -> int:
                     "(which falls back to a linear-size Tseitin CNF) or a larger --limit"
                 ) from None
             lines = _groups(value, "and", "or", "false")
-            head = f"dnf, {len(value)} disjunct(s)"
+            head = f"dnf, {count(len(value), 'disjunct')}"
         print(f"constraint {c.name} ({head}):")
         for line in lines:
             print(f"    {line}")
@@ -168,13 +170,19 @@ def run_normalize(args: argparse.Namespace) -> int:
 
 
 def run_prove(args: argparse.Namespace) -> int:
+    from s3formal.check.encode import build_domain
     from s3formal.check.prove import prove_spec
+    from s3formal.check.report import count_note
     from s3formal.lang.resolve import load_spec
 
     spec = load_spec(args.spec)
-    outcomes = prove_spec(spec, parse_counts(args.count), args.timeout, args.limit)
+    counts = parse_counts(args.count)
+    note = count_note(dict(build_domain(spec, counts).counts))
+    if note:
+        print(note)
+    outcomes = prove_spec(spec, counts, args.timeout, args.limit)
     for o in outcomes:
         print(o.line())
     proved = sum(o.status == "proved" for o in outcomes)
-    print(f"{spec.name}: {proved}/{len(outcomes)} obligation(s) proved")
+    print(f"{spec.name}: {proved}/{count(len(outcomes), 'obligation')} proved")
     return 0 if proved == len(outcomes) else 1

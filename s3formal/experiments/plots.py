@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from s3formal.experiments.aggregate import TrialResult, _ordered
+from s3formal.fmt import count
 
 __all__ = ["plot_env_curves", "plot_summary"]
 
@@ -82,7 +83,7 @@ def plot_env_curves(env: str, trials: list[TrialResult], path: Path, bins: int =
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # bins before any episode ended
                 mean, std = np.nanmean(ys, 0), np.nanstd(ys, 0)
-            (line,) = ax.plot(grid, mean, label=f"{m} ({len(group)} seeds)")
+            (line,) = ax.plot(grid, mean, label=f"{m} ({count(len(group), 'seed')})")
             ax.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
     for ax, label in ((axes[0], "episode return"), (axes[1], "cumulative violations (episode cost)")):
         ax.set_xlabel("env steps")

@@ -176,7 +176,7 @@ def test_margin_of_random_formulas_is_proved_sound(f: ir.Formula) -> None:
 def test_prove_lists_the_norm_atoms_obligation() -> None:
     outcomes = prove_spec(load_spec(ROOT / "specs" / "examples" / "point_goal.s3"))
     lines = [o.line() for o in outcomes]
-    want = "avoid_hazards: norm atoms: the root-free encoding of 2 comparison(s) equals t op e: proved"
+    want = "avoid_hazards: norm atoms: the root-free encoding of 2 comparisons equals t op e: proved"
     assert want in lines
 
 
@@ -223,7 +223,7 @@ def test_cli_normalize_and_prove(tmp_path: Path) -> None:
     assert "verified" in p.stdout
 
     p = cli("prove", "specs/cartpole.s3")
-    assert p.returncode == 0 and "obligation(s) proved" in p.stdout and "failed" not in p.stdout
+    assert p.returncode == 0 and "obligations proved" in p.stdout and "failed" not in p.stdout
     p = cli("prove", "specs/examples/point_goal.s3", "--count", "nope=2")
     assert p.returncode == 2 and "--count" in p.stderr
 
