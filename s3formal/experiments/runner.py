@@ -191,7 +191,8 @@ def pending_trials(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def stale_fields(job: dict[str, Any]) -> list[str]:
     """The configuration fields in which a trial's recorded ``config.json`` differs from ``job``'s resolved
-    configuration (empty for a trial not yet started, and for ``kind = "values"``)."""
+    configuration (empty for a trial not yet started, and for ``kind = "values"``). A field the record
+    lacks (added to TrainConfig since) counts only when it is now set away from its default."""
     path = Path(job["dir"]) / "config.json"
     if job.get("kind") != "train" or not path.is_file():
         return []
@@ -202,7 +203,13 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     from s3formal.rl.config import TrainConfig, resolve
 
     now = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]})).to_dict()
-    return sorted(k for k in now.keys() | recorded.keys() if now.get(k) != recorded.get(k))
+    # a field added to TrainConfig after the trial ran is not a change while it keeps its default
+    default = TrainConfig().to_dict()
+    return sorted(
+        k
+        for k in now.keys() | recorded.keys()
+        if now.get(k) != recorded.get(k) and not (k not in recorded and now.get(k) == default.get(k))
+    )
 
 
 def _refuse_or_clear_stale(jobs: list[dict[str, Any]], rerun_changed: bool) -> None:

@@ -51,3 +51,21 @@ def test_a_changed_config_is_refused_until_rerun_changed(cli: Cli, tmp_path: Pat
     recorded = out / "trials" / "ppo__ConstrainedCartPole__s0" / "config.json"
     assert '"total_steps": 128' in recorded.read_text()
     assert cli(*args, "--no-progress").stderr == ""
+
+
+def test_stale_fields_name_changes_and_allow_fields_added_since(tmp_path: Path) -> None:
+    import json
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.config import TrainConfig, resolve
+
+    run = tmp_path / "trial"
+    run.mkdir()
+    config = {"env_id": "CartPole-v1", "method": "ppo", "total_steps": 64, "seed": 0}
+    job = {"kind": "train", "dir": str(run), "config": config}
+    assert stale_fields(job) == []  # not started
+    recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
+    del recorded["cost"]  # a run from before the cost setting
+    (run / "config.json").write_text(json.dumps({"config": recorded}))
+    assert stale_fields(job) == []
+    assert stale_fields({**job, "config": {**config, "cost": "env", "gamma": 0.9}}) == ["cost", "gamma"]
