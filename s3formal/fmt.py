@@ -35,9 +35,10 @@ def layout(objects: dict[str, object]) -> str:
     return ", ".join(f"{name} = {_value(v)}" for name, v in objects.items())
 
 
-def did_you_mean(word: str, options: Iterable[str]) -> str:
-    """``"; did you mean 'x'?"`` for the option closest to a misspelt ``word``, or ``""`` if none is."""
-    close = difflib.get_close_matches(word, list(options), n=1, cutoff=0.6)
+def did_you_mean(word: str, options: Iterable[str], cutoff: float = 0.6) -> str:
+    """``"; did you mean 'x'?"`` for the option closest to a misspelt ``word``, or ``""`` if none is
+    (``difflib``'s similarity ratio at least ``cutoff``)."""
+    close = difflib.get_close_matches(word, list(options), n=1, cutoff=cutoff)
     return f"; did you mean '{close[0]}'?" if close else ""
 
 

@@ -8,7 +8,6 @@ recursively) is safe. All errors are :class:`~s3formal.errors.SpecError` with a 
 
 from __future__ import annotations
 
-import difflib
 import math
 import re
 from functools import lru_cache
@@ -19,6 +18,7 @@ from lark import Lark, Token, Transformer
 from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedEOF, UnexpectedToken
 
 from s3formal.errors import SpecError
+from s3formal.fmt import did_you_mean
 from s3formal.lang import ir
 
 MAX_DEPTH = 200
@@ -308,7 +308,9 @@ def _convert_error(err: LarkError, filename: str, text: str) -> SpecError:
             return SpecError(msg, filename, line, col, _source_line(text, line))
         line, col = tok.line or 1, tok.column or 1
         word = str(tok)
-        hint = _hint_from_previous(text, tok, err.expected)
+        from s3formal.lang.hints import hint_from_previous  # the error path only
+
+        hint = hint_from_previous(text, tok, err.expected)
         if hint is not None:
             msg, line, col = hint
         elif word in KEYWORDS and "NAME" in err.expected:
@@ -323,8 +325,7 @@ def _convert_error(err: LarkError, filename: str, text: str) -> SpecError:
             msg = f"unexpected '{_clip(word)}'; expected {_describe_expected(err.expected)}"
             if tok.type == "NAME":  # a misspelt keyword where one was expected: 'stat v = obs[0]'
                 words = [e.lower() for e in err.expected if e.lower() in KEYWORDS]
-                close = difflib.get_close_matches(word, words, n=1, cutoff=0.75)
-                msg += f"; did you mean '{close[0]}'?" if close else ""
+                msg += did_you_mean(word, words, cutoff=0.75)
         return SpecError(msg, filename, line, col, _source_line(text, line))
     if isinstance(err, UnexpectedCharacters):
         line, col = err.line, err.column
@@ -344,37 +345,6 @@ def _convert_error(err: LarkError, filename: str, text: str) -> SpecError:
         line, col = _end_position(text)
         return SpecError("unexpected end of input", filename, line, col, _source_line(text, line))
     return SpecError(f"could not parse: {err}", filename, 1, 1, _source_line(text, 1))
-
-
-# the keywords that begin a declaration, for a misspelt one (``constrant c : ...``)
-_DECLARATIONS = ("spec", "const", "state", "object", "objects", "constraint")
-_OPERATORS = {"AND", "OR", "NOT", "IMPLIES", "IFF", "ARROW", "DARROW"} | {
-    "PLUS", "MINUS", "TIMES", "SLASH", "CARET", "CMP"
-}  # fmt: skip
-
-
-def _hint_from_previous(text: str, tok: Token, expected: Any) -> tuple[str, int, int] | None:
-    """A clearer message from the token before the unexpected one, with its position: a misspelt
-    declaration keyword first on its line, or an operator whose right operand is missing (a line ending
-    in ``and``). ``None`` when neither applies."""
-    try:
-        before = list(_lark().lex(text[: tok.start_pos or 0]))
-    except LarkError:
-        return None
-    if not before:
-        return None
-    prev = before[-1]
-    first_on_line = len(before) == 1 or before[-2].line != prev.line
-    if prev.type == "NAME" and first_on_line and (prev.column or 1) == 1:
-        close = difflib.get_close_matches(str(prev), _DECLARATIONS, n=1, cutoff=0.75)
-        if close:
-            msg = f"unknown keyword '{_clip(str(prev))}'; did you mean '{close[0]}'?"
-            return msg, prev.line or 1, prev.column or 1
-    if prev.type in _OPERATORS and (str(tok) in _DECLARATIONS or tok.line != prev.line):
-        where = "at the end of the line" if tok.line != prev.line else f"before '{_clip(str(tok))}'"
-        msg = f"'{prev}' is missing its right operand ({where}); expected {_describe_expected(expected)}"
-        return msg, prev.line or 1, prev.column or 1
-    return None
 
 
 def _clip(word: str) -> str:

@@ -17,6 +17,7 @@ probed on a separate instance (one reset and one step), so the training envs' ra
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -27,7 +28,7 @@ from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import LAGRANGIAN, TrainConfig
 from s3formal.rl.constraint import SpecReward
 
-__all__ = ["COST_SOURCES", "SpecCost", "cost_source", "describe", "env_reports_cost"]
+__all__ = ["COST_SOURCES", "SpecCost", "blank_missing", "cost_source", "describe", "env_reports_cost"]
 
 COST_SOURCES = ("env", "spec", "spec-graded", "none")
 _DESCRIPTION = {
@@ -95,3 +96,15 @@ class SpecCost:
             r_c = self.graded(spec, next_obs, buf.layouts or {})
             cost = (1.0 - r_c).float().reshape(buf.next_holds.shape)
         buf.costs = cost * buf.valid
+
+
+Row = tuple[int, float, float, int, float]  # one metrics.csv row: step, return, cost, length, satisfaction
+
+
+def blank_missing(rows: list[Row], no_cost: bool, no_spec: bool) -> list[Row]:
+    """The episode rows with NaN for a cost (source ``none``) or a satisfaction rate (no spec) that the run
+    does not have."""
+    if not (no_cost or no_spec):
+        return rows
+    nan = math.nan
+    return [(s, r, nan if no_cost else c, n, nan if no_spec else sat) for s, r, c, n, sat in rows]

@@ -39,7 +39,7 @@ from s3formal.rl.base import Algorithm
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig, resolve
 from s3formal.rl.constraint import stack_objects
-from s3formal.rl.cost import SpecCost, cost_source, env_reports_cost
+from s3formal.rl.cost import Row, SpecCost, blank_missing, cost_source, env_reports_cost
 from s3formal.rl.normalize import RunningNorm
 from s3formal.rl.vec import Collector, make_vec_env
 
@@ -47,7 +47,6 @@ __all__ = ["METRIC_FIELDS", "TrainResult", "build_algorithm", "load_policy", "tr
 
 METRIC_FIELDS = ("step", "episode_return", "episode_cost", "episode_length", "satisfaction_rate")
 CHECKPOINT = "checkpoint.pt"
-Row = tuple[int, float, float, int, float]  # one metrics.csv row
 
 
 def build_algorithm(cfg: TrainConfig, obs_space: Any, action_space: Any, spec: CompiledSpec) -> Algorithm:
@@ -334,7 +333,7 @@ def train(
             mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
             stats.update(algo.update(buf, mean_cost))
             stats.update(algo.filter_stats.pop())
-            rows = _blank_missing(rows, source == "none", cfg.spec is None)
+            rows = blank_missing(rows, source == "none", cfg.spec is None)
             episodes.extend(rows)
             with open(out / "metrics.csv", "a", newline="", encoding="utf-8") as f:
                 csv.writer(f, lineterminator="\n").writerows(rows)
@@ -366,14 +365,6 @@ def train(
         if writer is not None:
             writer.close()
     return TrainResult(out, update, global_step, episodes, algo, source, start, total)
-
-
-def _blank_missing(rows: list[Row], no_cost: bool, no_spec: bool) -> list[Row]:
-    """The episode rows with NaN for a cost or a satisfaction rate that the run does not have."""
-    if not (no_cost or no_spec):
-        return rows
-    nan = math.nan
-    return [(s, r, nan if no_cost else c, n, nan if no_spec else sat) for s, r, c, n, sat in rows]
 
 
 def _finite(v: float) -> float | None:
