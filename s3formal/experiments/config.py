@@ -32,7 +32,7 @@ from s3formal.experiments.entries import (
     ValuesConfig,
 )
 from s3formal.fmt import did_you_mean, unknown_env
-from s3formal.rl.config import METHODS, TrainConfig, resolve
+from s3formal.rl.config import ALIASES, METHODS, TrainConfig, resolve
 
 __all__ = [*entries.__all__, "load_experiment", "parse_experiment"]  # the entries are re-exported
 
@@ -139,7 +139,7 @@ def _overrides(v: Any, name: str, fail: Fail) -> dict[str, Any]:
     d = dict(_table(v, name, fail))
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     for k in d:
-        if k in RESERVED:
+        if k in RESERVED or ALIASES.get(k) in RESERVED:  # env, steps: the CLI names of env_id, total_steps
             raise fail(f"{name}.{k}", "is set by the sweep for each trial and cannot be overridden")
         if k not in fields:
             raise fail(f"{name}.{k}", f"unknown TrainConfig field{did_you_mean(k, fields)}")

@@ -89,3 +89,15 @@ def test_import_s3formal_registers_the_envs_without_torch_or_gymnasium() -> None
     code2 = "import gymnasium as gym, s3formal\ngym.make('s3formal/ConstrainedCartPole-v0').reset(seed=0)\n"
     r = subprocess.run([sys.executable, "-c", code2], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
+
+
+def test_experiment_config_reserves_the_cli_names_too(tmp_path: Path) -> None:
+    from s3formal.errors import ConfigError
+    from s3formal.experiments.config import parse_experiment
+
+    with pytest.raises(ConfigError, match=r"train\.steps: is set by the sweep for each trial"):
+        parse_experiment({"name": "x", "methods": ["ppo"], "train": {"steps": 5}}, tmp_path / "x.toml")
+    with pytest.raises(ConfigError, match=r"envs\[0\]\.id: 'CartPol-v1' .*Did you mean: `CartPole`\?"):
+        parse_experiment(
+            {"name": "x", "methods": ["ppo"], "envs": [{"id": "CartPol-v1", "spec": "s.s3"}]}, tmp_path / "x"
+        )
