@@ -144,8 +144,9 @@ def format_text(report: dict[str, Any]) -> str:
     n, first = report["episodes"], report["seed"]
     seeds = f"seed {first}" if n == 1 else f"seeds {first}..{first + n - 1}"
     cost = _na(report["mean_cost"], ".3f")
-    if report.get("cost_source") not in (None, "env", "none"):
-        cost += f" (from the spec: {report['cost_source']})"
+    source = report.get("cost_source")
+    if source in ("spec", "spec-graded"):
+        cost += " (the spec's: violating steps)" if source == "spec" else " (the spec's, graded)"
     return (
         f"{report['run']}: {report['method']} on {report['env_id']}, {count(n, 'episode')} ({seeds})\n"
         f"  mean return   {report['mean_return']:.3f} (std {report['std_return']:.3f})\n"

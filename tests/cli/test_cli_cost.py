@@ -30,6 +30,8 @@ def test_lagrangian_without_env_cost_takes_the_spec_cost(cli: Cli, cp_spec: str,
     report = json.loads(cli("evaluate", str(run), "--episodes", "1", "--format", "json").stdout)
     assert report["cost_source"] == "spec"
     assert report["mean_cost"] == round((1 - report["satisfaction"]) * report["mean_length"])
+    text = cli("evaluate", str(run), "--episodes", "1", "--format", "text").stdout
+    assert "1 episode (seed 10000)" in text and "(the spec's: violating steps)" in text
 
 
 def test_cost_env_on_an_env_without_cost_is_an_error(cli: Cli, cp_spec: str, tmp_path: Path) -> None:
