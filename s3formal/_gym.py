@@ -21,6 +21,9 @@ __all__ = ["install"]
 
 
 def _register() -> None:
+    envs = sys.modules.get("s3formal.envs")
+    if envs is not None and not hasattr(envs, "register_all"):
+        return  # gymnasium imported by s3formal.envs itself, half-way: it registers the ids when done
     try:
         from s3formal.envs import register_all
 

@@ -101,3 +101,14 @@ def test_experiment_config_reserves_the_cli_names_too(tmp_path: Path) -> None:
         parse_experiment(
             {"name": "x", "methods": ["ppo"], "envs": [{"id": "CartPol-v1", "spec": "s.s3"}]}, tmp_path / "x"
         )
+
+
+@pytest.mark.parametrize(
+    "first", ["import s3formal.envs", "import s3formal.envs.classic.grid", "import s3formal.rl.vec"]
+)
+def test_registration_hook_is_quiet_whatever_imports_gymnasium_first(first: str) -> None:
+    code = f"{first}\nimport gymnasium as gym\ngym.make('s3formal/SlipperyGrid-v0')\n"
+    r = subprocess.run(
+        [sys.executable, "-W", "error", "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 0 and r.stderr == "", r.stderr
