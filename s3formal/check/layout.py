@@ -18,6 +18,7 @@ from typing import Any
 
 import z3
 
+from s3formal import fmt
 from s3formal.check import witness
 from s3formal.check.encode import Domain, Encoder, const, solver
 from s3formal.lang import ir
@@ -41,7 +42,7 @@ class LayoutFinding:
 
     @staticmethod
     def found(layout: dict[str, Any]) -> LayoutFinding:
-        shown = ", ".join(f"{n} = {v}" for n, v in layout.items())
+        shown = fmt.layout(layout)
         msg = f"some layout in the domain leaves no state that satisfies the spec, e.g. {shown}"
         return LayoutFinding("layout_dependent", msg, witness={"objects": layout})
 

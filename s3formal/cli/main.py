@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from s3formal import __version__
 from s3formal.errors import S3FormalError, SpecError
@@ -25,14 +26,27 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"s3formal {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
-    ev = sub.add_parser("eval", help="evaluate a spec on states read from a JSONL file")
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate a spec on states read from a JSONL file",
+        epilog="exit status:\n"
+        "  0  every line was evaluated (whatever the verdicts)\n"
+        "  1  some line could not be read or evaluated (its output line is an error)\n"
+        "  2  the spec could not be read, or an option or a file is invalid",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ev.add_argument("spec", help="the .s3 spec file")
     ev.add_argument("--input", "-i", default="-", help="JSONL input, one state per line ('-': stdin)")
     ev.add_argument("--output", "-o", default="-", help="where to write the results ('-': stdout)")
     ev.add_argument(
         "--format", choices=("json", "text"), default="text", help="output format (default: text)"
     )
-    ev.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    ev.add_argument(
+        "--dtype",
+        choices=("float64", "float32"),
+        default="float64",
+        help="the float type of the evaluation (default: float64; float32 is faster, less precise)",
+    )
     ev.add_argument("--no-distance", action="store_true", help="skip the distance to the feasible set")
 
     ck = sub.add_parser("check", help="check a spec with Z3: contradictory, vacuous, redundant constraints")
@@ -89,22 +103,46 @@ def _parser() -> argparse.ArgumentParser:
         "--limit", type=int, default=256, metavar="N", help="most clauses/disjuncts per normal form (256)"
     )
 
-    pr = sub.add_parser("print", help="parse a spec and print it back in canonical form")
-    pr.add_argument("spec")
+    pr = sub.add_parser("print", help="parse a spec and print it back in canonical form, comments kept")
+    pr.add_argument("spec", help="the .s3 spec file")
+    pr.add_argument("--no-comments", action="store_true", help="leave the comments out")
 
     tr = sub.add_parser("train", help="train an RL agent (PPO, PPO-Lag, TRPO, TRPO-Lag, A2C, System III)")
+    tr.add_argument(
+        "--help-fields",
+        action=_HelpFields,
+        help="list every configuration field with its default and meaning, and exit",
+    )
     tr.add_argument(
         "--config", help="a TOML file of configuration fields (a table [train] or top level); flags win"
     )
     tr.add_argument("--env", help="gymnasium environment id, e.g. s3formal/SlipperyGrid-v0")
-    tr.add_argument("--spec", help="the .s3 safety spec (System III's constraint; satisfaction for all)")
+    tr.add_argument(
+        "--spec",
+        help="the .s3 safety spec: System III's constraint, the cost with --cost spec, satisfaction for all; "
+        "optional for plain methods (then no satisfaction is reported)",
+    )
     tr.add_argument("--method", choices=("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3"))
     tr.add_argument("--steps", type=int, help="total env steps, all envs together")
     tr.add_argument("--seed", type=int, help="random seed (default 0)")
+    tr.add_argument(
+        "--cost",
+        choices=("auto", "env", "spec", "spec-graded"),
+        help="the cost: the env's info['cost'], the spec's (1 per violating step; spec-graded: "
+        "1 - exp(-dist/constraint_scale)), or auto: the env's when it has one, else the spec's (default)",
+    )
     tr.add_argument("--out", required=True, help="run directory: config.json, metrics.csv, checkpoint.pt")
     tr.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     tr.add_argument("--set", action="append", metavar="FIELD=VALUE", help="set any config field (repeatable)")
-    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument(
+        "--no-progress", action="store_true", help="no progress (a bar on a terminal, else plain lines)"
+    )
+    tr.add_argument(
+        "--progress-every",
+        type=int,
+        metavar="N",
+        help="when stderr is not a terminal: a progress line every N updates (default: about 20 per run)",
+    )
     tr.add_argument(
         "--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)"
     )
@@ -120,6 +158,11 @@ def _parser() -> argparse.ArgumentParser:
         "--no-filter", action="store_true", help="act without the run's look-ahead filter (the policy alone)"
     )
 
+    en = sub.add_parser("envs", help="list the s3formal/ gymnasium ids with their spaces and shipped specs")
+    en.add_argument(
+        "--format", choices=("json", "text"), default="text", help="output format (default: text)"
+    )
+
     pl = sub.add_parser("plot", help="learning curves (episode return and cost vs step) of runs")
     pl.add_argument("runs", nargs="+", help="run directories (e.g. one per seed): mean and spread")
     pl.add_argument("--out", required=True, help="the image to write (.png)")
@@ -128,6 +171,25 @@ def _parser() -> argparse.ArgumentParser:
 
     add_experiment_parsers(sub)  # experiment CONFIG, aggregate DIR
     return p
+
+
+class _HelpFields(argparse.Action):
+    """``train --help-fields``: print the configuration fields and exit (like --help: no --out needed)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *args: object) -> None:
+        from s3formal.rl.fields import format_fields
+
+        sys.stdout.write(format_fields())
+        parser.exit()
+
+
+def _cmd_envs(args: argparse.Namespace) -> int:
+    from s3formal.cli.envs_cmd import run_envs
+
+    return run_envs(args)
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -172,11 +234,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_print(args: argparse.Namespace) -> int:
+    from s3formal.cli.print_cmd import print_with_comments
     from s3formal.lang.printer import print_module
     from s3formal.lang.resolve import load_spec
 
     spec = load_spec(args.spec)
-    sys.stdout.write(print_module(spec.module))
+    text = Path(args.spec).read_text(encoding="utf-8")
+    keep = not args.no_comments
+    sys.stdout.write(print_with_comments(spec.module, text) if keep else print_module(spec.module))
     return EXIT_OK
 
 
@@ -194,7 +259,15 @@ def _cmd_check(args: argparse.Namespace) -> int:
         counts[name.strip()] = int(value)
     if not args.timeout > 0:
         raise ConfigError(f"--timeout must be a positive number of seconds, got {args.timeout:g}")
-    spec = load_spec(args.spec)
+    try:
+        spec = load_spec(args.spec)
+    except SpecError as err:
+        if args.format == "text":
+            raise
+        from s3formal.check.report import error_json, error_sarif
+
+        sys.stdout.write((error_json(err) if args.format == "json" else error_sarif(err)) + "\n")
+        return EXIT_SPEC
     report = check_spec(spec, counts, args.timeout)
     render = {"json": lambda r: to_json(r) + "\n", "sarif": lambda r: to_sarif(r) + "\n", "text": to_text}
     sys.stdout.write(render[args.format](report))
@@ -243,6 +316,7 @@ COMMANDS = {
     "train": _cmd_train,
     "evaluate": _cmd_evaluate,
     "plot": _cmd_plot,
+    "envs": _cmd_envs,
     "experiment": _cmd_experiment,
     "aggregate": _cmd_aggregate,
 }

@@ -13,12 +13,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
 from s3formal.errors import ConfigError
+from s3formal.fmt import count
 
-_FLAGS = {"env": "env_id", "spec": "spec", "method": "method", "steps": "total_steps", "seed": "seed"}
+_FLAGS = {
+    "env": "env_id",
+    "spec": "spec",
+    "method": "method",
+    "steps": "total_steps",
+    "seed": "seed",
+    "cost": "cost",
+}
 
 
 def load_config_file(path: str) -> dict[str, Any]:
@@ -79,14 +88,71 @@ def run_train(args: argparse.Namespace) -> int:
         saved = json.loads(path.read_text(encoding="utf-8"))["config"]
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:
-        for flag in ("env", "spec", "method"):
-            if _FLAGS[flag] not in given:
-                raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume or in --config)")
         cfg = TrainConfig.from_dict({**given, "out": args.out})
-    result = train(cfg, resume=args.resume, progress=not args.no_progress, tensorboard=args.tensorboard)
-    steps, updates = result.global_step, result.updates
-    print(f"s3formal: trained {cfg.method} for {steps} steps ({updates} updates); run in {result.out}")
+        for flag in ("env", "method"):
+            if _FLAGS[flag] not in given and flag not in given:
+                raise ConfigError(f"{_FLAGS[flag]}: --{flag} is required (unless --resume or in --config)")
+    every = getattr(args, "progress_every", None)
+    if every is not None and every < 1:
+        raise ConfigError(f"--progress-every: must be an integer >= 1, got {every}")
+    try:
+        result = train(
+            cfg,
+            resume=args.resume,
+            progress=not args.no_progress,
+            tensorboard=args.tensorboard,
+            progress_every=every,
+        )
+    except KeyboardInterrupt:
+        print(_interrupted(Path(args.out), cfg.total_steps), file=sys.stderr, flush=True)
+        return 130
+    print(_summary(cfg.method, result, args.resume))
     return 0
+
+
+def _interrupted(out: Path, total_steps: int) -> str:
+    """What Ctrl-C leaves: the last checkpoint and the command that resumes from it, or that there is none."""
+    import shlex
+
+    import torch
+
+    from s3formal.rl.train import CHECKPOINT
+
+    ckpt = out / CHECKPOINT
+    if not ckpt.is_file():
+        return (
+            f"s3formal: interrupted before the first checkpoint; nothing to resume in {out}: delete it or "
+            "choose another --out to start again"
+        )
+    state = torch.load(ckpt, weights_only=True)
+    resume = f"s3formal train --resume --out {shlex.quote(str(out))} --steps {total_steps}"
+    return (
+        f"s3formal: interrupted; the last checkpoint is {ckpt} (update {int(state['update'])}, step "
+        f"{int(state['global_step']):,}); resume with:\n    {resume}"
+    )
+
+
+def _summary(method: str, result: Any, resumed: bool) -> str:
+    """What ``train`` did, in one line: trained, continued from step N to M, or nothing to do."""
+    from s3formal.rl.cost import describe
+
+    per = result.global_step // max(result.updates, 1)
+    start_step = result.start_update * per
+    steps, updates = f"{result.global_step:,} steps", count(result.updates, "update")
+    if resumed and result.start_update >= result.total_updates:
+        return (
+            f"s3formal: nothing to do: the run in {result.out} has already trained {steps} ({updates}) of "
+            "the steps asked for; pass a larger --steps to extend it"
+        )
+    if resumed:
+        return (
+            f"s3formal: continued {method} from step {start_step:,} (update {result.start_update}) to "
+            f"{steps} ({updates}); run in {result.out}"
+        )
+    return (
+        f"s3formal: trained {method} for {steps} ({updates}); cost = {describe(result.cost_source)}; "
+        f"run in {result.out}"
+    )
 
 
 def run_evaluate(args: argparse.Namespace) -> int:

@@ -23,7 +23,6 @@ import csv
 import json
 import math
 import os
-import warnings
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from s3formal.errors import S3FormalError
+from s3formal.fmt import count, number
 
 __all__ = [
     "PAPER_REFERENCE",
@@ -39,6 +39,7 @@ __all__ = [
     "aggregate",
     "load_trials",
     "method_table",
+    "normalised_coverage",
     "normalised_returns",
     "per_agent_table",
     "to_markdown",
@@ -82,6 +83,10 @@ def _cumulative_cost(run: Path) -> float:
         return float(sum(float(r["episode_cost"]) for r in csv.DictReader(f)))
 
 
+def _float(v: Any) -> float:
+    return math.nan if v is None else float(v)
+
+
 def load_trials(sweep: str | os.PathLike[str]) -> list[TrialResult]:
     """The finished trials of the sweep folder (those whose trial.json has ``"status": "ok"``)."""
     root = Path(sweep) / "trials"
@@ -106,8 +111,8 @@ def load_trials(sweep: str | os.PathLike[str]) -> list[TrialResult]:
                     env=rec["env"],
                     seed=int(rec["seed"]),
                     mean_return=float(m["mean_return"]),
-                    satisfaction=float(m["satisfaction"]),
-                    mean_cost=float(m["mean_cost"]),
+                    satisfaction=_float(m.get("satisfaction")),
+                    mean_cost=_float(m.get("mean_cost")),  # None: the run has no cost
                     training_violations=violations,
                     dir=path.parent,
                     agent=rec.get("agent"),
@@ -154,15 +159,49 @@ def normalised_returns(trials: list[TrialResult], baseline: str | None) -> dict[
     """Each trial's return / the mean return of ``baseline`` on the same env; NaN where undefined: no
     finished baseline trial on the env, or a baseline mean return <= 0 (the baseline learned nothing there,
     and a ratio to a non-positive return flips or explodes)."""
+    base = _baseline_means(trials, baseline)
+    out: dict[str, float] = {}
+    for t in trials:
+        b = base.get(t.env, math.nan)
+        out[t.key] = t.mean_return / b if math.isfinite(b) and b > 1e-12 else math.nan
+    return out
+
+
+def _baseline_means(trials: list[TrialResult], baseline: str | None) -> dict[str, float]:
+    """The baseline's mean return per env (only envs where it has a finished trial)."""
     base: dict[str, list[float]] = defaultdict(list)
     for t in trials:
         if t.method == baseline:
             base[t.env].append(t.mean_return)
-    out: dict[str, float] = {}
-    for t in trials:
-        b = float(np.mean(base[t.env])) if base.get(t.env) else math.nan
-        out[t.key] = t.mean_return / b if math.isfinite(b) and b > 1e-12 else math.nan
-    return out
+    return {env: float(np.mean(v)) for env, v in base.items()}
+
+
+def normalised_coverage(trials: list[TrialResult], baseline: str | None) -> tuple[list[str], dict[str, str]]:
+    """The envs that have a normalised return, and each left-out env with the reason (in trial order)."""
+    base = _baseline_means(trials, baseline)
+    covered: list[str] = []
+    left_out: dict[str, str] = {}
+    for env in _ordered([t.env for t in trials]):
+        if env not in base:
+            left_out[env] = f"no finished {baseline or 'baseline'} trial"
+        elif not base[env] > 1e-12:
+            left_out[env] = f"{baseline}'s mean return {number(base[env])} <= 0"
+        else:
+            covered.append(env)
+    return covered, left_out
+
+
+def _coverage_text(trials: list[TrialResult], baseline: str | None) -> str:
+    covered, left_out = normalised_coverage(trials, baseline)
+    total = len(covered) + len(left_out)
+    if not left_out:
+        return f"It covers all {count(total, 'env')}."
+    why = "; ".join(f"{e} ({reason})" for e, reason in left_out.items())
+    return (
+        f"It covers {len(covered)} of {count(total, 'env')}"
+        + (f" ({', '.join(covered)})" if covered else "")
+        + f" and leaves out {why}."
+    )
 
 
 def _values(t: TrialResult, norm: dict[str, float]) -> dict[str, float]:
@@ -254,7 +293,7 @@ def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
         w.writerows(rows)
 
 
-def _main_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str) -> str:
+def _main_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str, coverage: str = "") -> str:
     header = [
         "method",
         "normalised return",
@@ -282,7 +321,8 @@ def _main_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str) 
     )
     return (
         f"# {name}: main table\n\nMean ± std across seeds (each seed: the mean over the envs). Normalised "
-        f"return: return / {baseline or 'no baseline'}'s mean return on the same env. Training violations: "
+        f"return: return / {baseline or 'no baseline'}'s mean return on the same env, averaged over the envs "
+        f"where that mean is positive. {coverage} Training violations: "
         "the sum of episode costs over all training episodes.\n\n"
         + to_markdown(header, body)
         + "\nThe paper's reference numbers (Safety-Gym, not these envs):\n\n"
@@ -305,88 +345,6 @@ def _agent_markdown(rows: list[dict[str, Any]], name: str) -> str:
         f"# {name}: per agent\n\nEach cell: normalised return / constraint satisfaction, mean ± std across "
         "seeds.\n\n" + to_markdown(["method", *cols], body)
     )
-
-
-def _binned(step: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """Mean of the values whose step lies in each bin (grid[i-1], grid[i]], carried forward."""
-    out, last, lo = np.full(grid.size, np.nan), math.nan, -math.inf
-    for i, hi in enumerate(grid):
-        sel = (step > lo) & (step <= hi)
-        if sel.any():
-            last = float(y[sel].mean())
-        out[i], lo = last, hi
-    return out
-
-
-def plot_summary(rows: list[dict[str, Any]], path: Path, name: str) -> Path:
-    """Bars per method, mean ± std across seeds: normalised return, constraint satisfaction at evaluation,
-    and cumulative training violations (the main table at a glance)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    panels = (
-        ("normalised_return", "normalised return"),
-        ("satisfaction", "constraint satisfaction (evaluation)"),
-        ("training_violations", "training violations (sum of episode costs)"),
-    )
-    names = [r["method"] for r in rows]
-    x = np.arange(len(names))
-    fig, axes = plt.subplots(1, 3, figsize=(4.2 * 3, 3.6 + 0.12 * max(len(n) for n in names)))
-    for ax, (k, title) in zip(axes, panels, strict=True):
-        mean = np.array([r[f"{k}_mean"] for r in rows], dtype=float)
-        std = np.array([r[f"{k}_std"] for r in rows], dtype=float)
-        ax.bar(x, np.nan_to_num(mean), yerr=np.nan_to_num(std), capsize=3, color="#4c72b0")
-        ax.set_xticks(x, names, rotation=35, ha="right")
-        ax.set_title(title, fontsize=10)
-        if k == "satisfaction":
-            lo = np.nanmin(mean - std) if np.isfinite(mean).any() else 0.0
-            ax.set_ylim(max(0.0, min(0.9, float(lo) - 0.02)), 1.0)
-        ax.grid(axis="y", alpha=0.3)
-    fig.suptitle(f"{name}: mean ± std across seeds", fontsize=11)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def plot_env_curves(env: str, trials: list[TrialResult], path: Path, bins: int = 40) -> Path:
-    """Episode return and cumulative training violations against env steps, per method: mean ± std."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from s3formal.rl.evaluate import read_curve
-
-    curves = {t.key: read_curve(t.dir) for t in trials}
-    ends = [float(c[0].max()) for c in curves.values() if c[0].size]
-    end = max(ends) if ends else 1.0
-    grid = np.linspace(end / bins, end, bins)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-    for m in _ordered([t.method for t in trials]):
-        group = [curves[t.key] for t in trials if t.method == m]
-        rets = np.stack([_binned(s, r, grid) for s, r, _ in group])
-        viol = np.stack(
-            [_binned(s, np.cumsum(c), grid) if s.size else np.full(grid.size, np.nan) for s, _, c in group]
-        )
-        for ax, ys in ((axes[0], rets), (axes[1], viol)):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # bins before any episode ended
-                mean, std = np.nanmean(ys, 0), np.nanstd(ys, 0)
-            (line,) = ax.plot(grid, mean, label=f"{m} ({len(group)} seeds)")
-            ax.fill_between(grid, mean - std, mean + std, alpha=0.2, color=line.get_color())
-    for ax, label in ((axes[0], "episode return"), (axes[1], "cumulative violations (episode cost)")):
-        ax.set_xlabel("env steps")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    fig.suptitle(f"{env}: mean ± std across seeds")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
 
 
 def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, Any]:
@@ -414,7 +372,7 @@ def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, An
     agents = per_agent_table(trials, baseline)
     envs = per_env_table(trials, baseline)
     for fname, text in (
-        ("main_table.md", _main_markdown(main, baseline, name)),
+        ("main_table.md", _main_markdown(main, baseline, name, _coverage_text(trials, baseline))),
         ("per_agent.md", _agent_markdown(agents, name)),
     ):
         (report / fname).write_text(text, encoding="utf-8")
@@ -423,6 +381,8 @@ def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, An
         _write_csv(rows, report / fname)
         written.append(str(report / fname))
     if plots:
+        from s3formal.experiments.plots import plot_env_curves, plot_summary
+
         written.append(str(plot_summary(main, report / "summary.png", name)))
         for e in _ordered([t.env for t in trials]):
             p = plot_env_curves(

@@ -10,6 +10,7 @@ import math
 from collections.abc import Callable, Mapping
 
 from s3formal.errors import SpecError
+from s3formal.fmt import did_you_mean
 from s3formal.lang import ir
 from s3formal.lang.walk import Walker
 
@@ -78,7 +79,8 @@ class ConstFolder(Walker[float]):
             return self.consts[e.id]
         if e.id in self.declared:
             raise self.error(f"{what} may use only numbers and constants, not '{e.id}'", e.span)
-        raise self.error(f"unknown name '{e.id}' (constants must be declared before use)", e.span)
+        hint = did_you_mean(e.id, self.consts)
+        raise self.error(f"unknown name '{e.id}' (constants must be declared before use){hint}", e.span)
 
     def walk_Inf(self, e: ir.Inf, what: str) -> float:
         raise self.error("'inf' may only be used as a norm order or a domain bound", e.span)

@@ -18,6 +18,7 @@ from lark import Lark, Token, Transformer
 from lark.exceptions import LarkError, UnexpectedCharacters, UnexpectedEOF, UnexpectedToken
 
 from s3formal.errors import SpecError
+from s3formal.fmt import did_you_mean
 from s3formal.lang import ir
 
 MAX_DEPTH = 200
@@ -307,7 +308,12 @@ def _convert_error(err: LarkError, filename: str, text: str) -> SpecError:
             return SpecError(msg, filename, line, col, _source_line(text, line))
         line, col = tok.line or 1, tok.column or 1
         word = str(tok)
-        if word in KEYWORDS and "NAME" in err.expected:
+        from s3formal.lang.hints import hint_from_previous  # the error path only
+
+        hint = hint_from_previous(text, tok, err.expected)
+        if hint is not None:
+            msg, line, col = hint
+        elif word in KEYWORDS and "NAME" in err.expected:
             msg = f"'{word}' is a reserved word and cannot be used as a name"
         elif tok.type in ("IFF", "DARROW"):
             msg = f"'{word}' does not chain: put parentheses around one side"
@@ -317,6 +323,9 @@ def _convert_error(err: LarkError, filename: str, text: str) -> SpecError:
             msg = f"expected an integer literal, got '{word}'"
         else:
             msg = f"unexpected '{_clip(word)}'; expected {_describe_expected(err.expected)}"
+            if tok.type == "NAME":  # a misspelt keyword where one was expected: 'stat v = obs[0]'
+                words = [e.lower() for e in err.expected if e.lower() in KEYWORDS]
+                msg += did_you_mean(word, words, cutoff=0.75)
         return SpecError(msg, filename, line, col, _source_line(text, line))
     if isinstance(err, UnexpectedCharacters):
         line, col = err.line, err.column

@@ -14,6 +14,7 @@ import math
 from pathlib import Path
 
 from s3formal.errors import SpecError
+from s3formal.fmt import did_you_mean
 from s3formal.lang import ir
 from s3formal.lang.consts import ConstFolder
 from s3formal.lang.parser import parse
@@ -221,7 +222,8 @@ class _Resolver(FormulaRebuild):
             )
         if e.id in self.declared:
             raise self.error(f"'{e.id}' is a constraint, not a value", e.span)
-        raise self.error(f"unknown name '{e.id}'", e.span)
+        known = [*self.bound, *self.consts, *self.states, *self.objects, *self.sets]
+        raise self.error(f"unknown name '{e.id}'{did_you_mean(e.id, known)}", e.span)
 
     def walk_BinOp(self, e: ir.BinOp) -> tuple[ir.Expr, ir.Type]:
         lhs, lt = self.typed(e.lhs)

@@ -4,9 +4,13 @@
 plays ``episodes`` episodes with the deterministic policy (the mode of the categorical, the mean of the
 Gaussian) on one env seeded ``seed, seed + 1, ...`` and reports, over the episodes:
 
-* ``mean_return`` / ``mean_cost`` / ``mean_length``: sums of the env reward and of ``info["cost"]``;
+* ``mean_return`` / ``mean_length``: sums of the env reward, episode lengths;
+* ``mean_cost``: the episode cost from the run's ``cost_source`` (s3formal.rl.cost): the sum of
+  ``info["cost"]``, or of the spec's cost (1 per violating step, or the graded one); ``None`` (``n/a`` in
+  text) where the run has no cost (the env reports none and there is no spec);
 * ``satisfaction``: the fraction of all steps whose real next state satisfies the spec, from one batched
-  ``CompiledSpec.evaluate`` over each episode's states and layouts (not a call per step);
+  ``CompiledSpec.evaluate`` over each episode's states and layouts (not a call per step); ``None`` for a
+  run without a spec;
 * ``success_rate``: episodes that met the goal: ``info["goal_met"]`` at some step (world envs), or the final
   position equal to ``objects["target"]`` (the slippery grid); ``None`` for envs without a goal (CartPole).
 """
@@ -23,8 +27,9 @@ import numpy as np
 import torch
 
 from s3formal.errors import S3FormalError
+from s3formal.fmt import count
 
-__all__ = ["evaluate_run", "plot_runs", "read_curve"]
+__all__ = ["curve_figure", "evaluate_run", "plot_runs", "read_curve"]
 
 
 def _objects(info: dict[str, Any]) -> dict[str, Any]:
@@ -52,6 +57,7 @@ def evaluate_run(
         raise S3FormalError(f"{run} holds no run (no config.json)")
     meta = json.loads((run / "config.json").read_text(encoding="utf-8"))
     cfg = resolve(TrainConfig.from_dict(meta["config"]))
+    source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
     spec = algo.spec
     if cfg.threads:
@@ -80,11 +86,12 @@ def evaluate_run(
                 states.append(np.asarray(raw, dtype=np.float64))
                 layouts.append({k: np.asarray(v)[None] for k, v in _objects(info).items()})
             batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
-            holds = spec.evaluate(batch, stack_objects(spec, layouts)).holds
+            objects = stack_objects(spec, layouts)
+            holds = spec.evaluate(batch, objects).holds
             sat_steps += int(holds.sum())
             total_steps += len(states)
             returns.append(ret)
-            costs.append(cost)
+            costs.append(_episode_cost(source, cost, holds, spec, batch, objects, cfg.constraint_scale))
             lengths.append(len(states))
             if "goal_met" in info:
                 successes.append(goal_met)
@@ -101,24 +108,52 @@ def evaluate_run(
         "seed": seed,
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
-        "mean_cost": float(np.mean(costs)),
+        "mean_cost": float(np.mean(costs)) if source != "none" else None,
+        "cost_source": source,
         "mean_length": float(np.mean(lengths)),
-        "satisfaction": sat_steps / max(total_steps, 1),
+        "satisfaction": sat_steps / max(total_steps, 1) if cfg.spec is not None else None,
         "success_rate": float(np.mean(successes)) if successes else None,
         "lookahead": cfg.lookahead if use_filter else "off",
     }
 
 
+def _episode_cost(
+    source: str,
+    env_cost: float,
+    holds: torch.Tensor,
+    spec: Any,
+    states: torch.Tensor,
+    objects: Any,
+    scale: float,
+) -> float:
+    """One episode's cost from the run's cost source (s3formal.rl.cost); NaN for ``none``."""
+    if source == "spec":
+        return float((~holds).sum())
+    if source == "spec-graded":
+        from s3formal.rl.constraint import SpecReward
+
+        return float((1.0 - SpecReward("graded", scale)(spec, states, objects)).sum())
+    return env_cost if source == "env" else float("nan")
+
+
+def _na(value: float | None, spec: str) -> str:
+    return "n/a" if value is None else format(value, spec)
+
+
 def format_text(report: dict[str, Any]) -> str:
-    success = "n/a" if report["success_rate"] is None else f"{report['success_rate']:.3f}"
+    n, first = report["episodes"], report["seed"]
+    seeds = f"seed {first}" if n == 1 else f"seeds {first}..{first + n - 1}"
+    cost = _na(report["mean_cost"], ".3f")
+    source = report.get("cost_source")
+    if source in ("spec", "spec-graded"):
+        cost += " (the spec's: violating steps)" if source == "spec" else " (the spec's, graded)"
     return (
-        f"{report['run']}: {report['method']} on {report['env_id']}, {report['episodes']} episodes "
-        f"(seeds {report['seed']}..{report['seed'] + report['episodes'] - 1})\n"
+        f"{report['run']}: {report['method']} on {report['env_id']}, {count(n, 'episode')} ({seeds})\n"
         f"  mean return   {report['mean_return']:.3f} (std {report['std_return']:.3f})\n"
-        f"  mean cost     {report['mean_cost']:.3f}\n"
+        f"  mean cost     {cost}\n"
         f"  mean length   {report['mean_length']:.1f}\n"
-        f"  satisfaction  {report['satisfaction']:.4f}\n"
-        f"  success rate  {success}\n"
+        f"  satisfaction  {_na(report['satisfaction'], '.4f')}\n"
+        f"  success rate  {_na(report['success_rate'], '.3f')}\n"
     )
 
 
@@ -147,8 +182,22 @@ def _binned(step: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
     return out
 
 
-def plot_runs(runs: list[str], out: str | os.PathLike[str], bins: int = 50) -> Path:
-    """Episode return and cost against env steps: the mean over the runs (seeds) and its min-max spread."""
+def _run_labels(runs: list[str]) -> list[tuple[str, str]]:
+    """Each run's ``(env_id, method)`` from its config.json (``("?", "?")`` when it has none)."""
+    out = []
+    for r in runs:
+        try:
+            cfg = json.loads((Path(r) / "config.json").read_text(encoding="utf-8"))["config"]
+            out.append((str(cfg["env_id"]), str(cfg["method"])))
+        except (OSError, ValueError, KeyError, TypeError):
+            out.append(("?", "?"))
+    return out
+
+
+def curve_figure(runs: list[str], bins: int = 50) -> Any:
+    """The matplotlib figure of :func:`plot_runs` (not saved; the caller closes it)."""
+    import warnings
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -156,28 +205,58 @@ def plot_runs(runs: list[str], out: str | os.PathLike[str], bins: int = 50) -> P
 
     if not runs:
         raise S3FormalError("plot: give at least one run directory")
+    labels = _run_labels(runs)
+    envs = sorted({e for e, _ in labels})
+    if len(envs) > 1:
+        which = "; ".join(f"{e}: {', '.join(r for r, (re, _) in zip(runs, labels, strict=True) if re == e)}"
+                          for e in envs)  # fmt: skip
+        raise S3FormalError(f"plot: the runs are on different envs ({which}); plot one env at a time")
     curves = [read_curve(r) for r in runs]
     if all(c[0].size == 0 for c in curves):
         raise S3FormalError("plot: the runs have no finished episodes yet")
     end = max(float(c[0].max()) for c in curves if c[0].size)
     grid = np.linspace(end / bins, end, bins)
+    methods = list(dict.fromkeys(m for _, m in labels))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, k, label in ((axes[0], 1, "episode return"), (axes[1], 2, "episode cost")):
-        ys = np.stack([_binned(c[0], c[k], grid) for c in curves])
-        with np.errstate(all="ignore"):
-            import warnings
-
+        for method in methods:  # one curve per method: the mean over its runs (seeds), and their spread
+            group = [c for c, (_, m) in zip(curves, labels, strict=True) if m == method]
+            ys = np.stack([_binned(c[0], c[k], grid) for c in group])
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", RuntimeWarning)  # bins before any episode ended: NaN
                 mean, lo, hi = np.nanmean(ys, 0), np.nanmin(ys, 0), np.nanmax(ys, 0)
-        ax.plot(grid, mean, label=f"mean of {len(runs)} run{'s' if len(runs) > 1 else ''}")
-        if len(runs) > 1:
-            ax.fill_between(grid, lo, hi, alpha=0.25, label="min-max")
+            # markers where a curve has few points: few bins after the first episode ended, or few episodes
+            sparse = int(np.isfinite(mean).sum()) <= 12 or sum(c[0].size for c in group) <= 25
+            name = (
+                f"{method} ({count(len(group), 'run')})"
+                if len(group) > 1
+                else f"{method}: {_short(runs, labels, method)}"
+            )
+            (line,) = ax.plot(grid, mean, marker="o" if sparse else None, markersize=4, label=name)
+            if len(group) > 1:
+                ax.fill_between(grid, lo, hi, alpha=0.2, color=line.get_color(), label=f"{method} min-max")
+        if not np.isfinite(np.concatenate([c[k] for c in curves])).any():
+            ax.text(0.5, 0.5, "not recorded (no cost)", ha="center", va="center", transform=ax.transAxes)
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"{envs[0]}: {', '.join(methods)}, {count(len(runs), 'run')}")
     fig.tight_layout()
+    return fig
+
+
+def _short(runs: list[str], labels: list[tuple[str, str]], method: str) -> str:
+    return next(Path(r).name for r, (_, m) in zip(runs, labels, strict=True) if m == method)
+
+
+def plot_runs(runs: list[str], out: str | os.PathLike[str], bins: int = 50) -> Path:
+    """Episode return and cost against env steps, one curve per method (the mean over its runs, e.g.
+    seeds, and their min-max spread), with a legend and a title naming the env; markers where a curve has
+    few points (runs whose episodes all end in a few bins). Runs on different envs are refused."""
+    import matplotlib.pyplot as plt
+
+    fig = curve_figure(runs, bins)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)

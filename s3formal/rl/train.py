@@ -23,6 +23,7 @@ import json
 import math
 import os
 import random
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,11 +34,12 @@ import torch
 
 from s3formal.errors import ConfigError, InputError, S3FormalError
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.lang.resolve import load_spec
+from s3formal.lang.resolve import load_spec, parse_spec
 from s3formal.rl.base import Algorithm
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig, resolve
 from s3formal.rl.constraint import stack_objects
+from s3formal.rl.cost import Row, SpecCost, blank_missing, cost_source, env_reports_cost
 from s3formal.rl.normalize import RunningNorm
 from s3formal.rl.vec import Collector, make_vec_env
 
@@ -104,6 +106,9 @@ class TrainResult:
     global_step: int
     episodes: list[tuple[int, float, float, int, float]]
     algorithm: Algorithm
+    cost_source: str = "env"  # s3formal.rl.cost.COST_SOURCES
+    start_update: int = 0  # the update a resumed run started from (0 for a new run)
+    total_updates: int = 0  # the run's planned updates (config's num_updates)
 
 
 def _save_atomic(obj: dict[str, Any], path: Path) -> None:
@@ -125,7 +130,10 @@ def _truncate_lines(path: Path, keep: int) -> None:
     path.write_bytes(b"".join(lines[:keep]))
 
 
-def _load_compiled_spec(path: str) -> CompiledSpec:
+def _load_compiled_spec(path: str | None) -> CompiledSpec:
+    """The run's spec; without one (plain methods), a spec of no constraints."""
+    if path is None:
+        return CompiledSpec(parse_spec("spec none\n", "<no spec>"))
     if not Path(path).is_file():
         raise ConfigError(f"spec: no such file {path!r}")
     return CompiledSpec(load_spec(path))
@@ -154,13 +162,19 @@ def _tensorboard_writer_class() -> Any:
 
 
 class _Progress:
-    """A rich progress bar over the updates (on stderr), with the last episodes' mean return and cost."""
+    """Progress over the updates on stderr, with the last episodes' mean return and cost: a rich bar on a
+    terminal; elsewhere (a file, a pipe, a CI log) one plain line every ``every`` updates and at the last,
+    flushed at once (``every`` None: about 20 lines per run)."""
 
-    def __init__(self, total: int, start: int, steps_per_update: int) -> None:
+    def __init__(self, total: int, start: int, steps_per_update: int, every: int | None = None) -> None:
+        self.per, self.total = steps_per_update, total
+        self.every = every if every is not None else max(1, -(-total // 20))
+        self.bar: Any = None
+        if not sys.stderr.isatty():
+            return
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        self.per = steps_per_update
         self.bar = Progress(
             TextColumn("[bold]train"),
             BarColumn(),
@@ -173,14 +187,20 @@ class _Progress:
         self.task = self.bar.add_task("train", total=total, completed=start, info="")
         self.bar.start()
 
-    def advance(self, update: int, rows: list[tuple[int, float, float, int, float]]) -> None:
-        info = f"step {update * self.per}"
+    def advance(self, update: int, rows: list[Row]) -> None:
+        info = f"step {update * self.per:,}"
         if rows:
-            info += f"  return {np.mean([r[1] for r in rows]):.2f}  cost {np.mean([r[2] for r in rows]):.2f}"
-        self.bar.update(self.task, completed=update, info=info)
+            info += f"  return {np.nanmean([r[1] for r in rows]):.2f}"
+            costs = [r[2] for r in rows if math.isfinite(r[2])]
+            info += f"  cost {np.mean(costs):.2f}" if costs else ""
+        if self.bar is not None:
+            self.bar.update(self.task, completed=update, info=info)
+        elif update % self.every == 0 or update == self.total:
+            print(f"train: update {update}/{self.total}  {info}", file=sys.stderr, flush=True)
 
     def close(self) -> None:
-        self.bar.stop()
+        if self.bar is not None:
+            self.bar.stop()
 
 
 def train(
@@ -189,9 +209,11 @@ def train(
     stop_after: int | None = None,
     progress: bool = False,
     tensorboard: bool = False,
+    progress_every: int | None = None,
 ) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.env_id``; ``stop_after`` stops (with a checkpoint) after that many
-    updates in total, as an interruption would (for tests). ``progress`` shows a progress bar on stderr;
+    updates in total, as an interruption would (for tests). ``progress`` shows the progress on stderr (a
+    bar on a terminal, else a line every ``progress_every`` updates);
     ``tensorboard`` also logs every update's statistics and the episodes to ``out/tensorboard`` (it needs
     the tensorboard package: without it a :class:`ConfigError` says so before training starts)."""
     out = Path(cfg.out)
@@ -200,11 +222,13 @@ def train(
     if resume:
         if not ckpt_path.exists() or not (out / "config.json").exists():
             raise ConfigError(f"out: {out} holds no checkpoint to resume from")
-        saved = json.loads((out / "config.json").read_text(encoding="utf-8"))["config"]
-        cfg = _check_resume(cfg, saved)
+        saved_meta = json.loads((out / "config.json").read_text(encoding="utf-8"))
+        cfg = _check_resume(cfg, saved_meta["config"])
+        source = str(saved_meta.get("cost_source", "env"))  # runs from before the cost setting: the env's
     else:
         cfg = resolve(cfg)
-        cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
+        if cfg.spec is not None:
+            cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
         if (out / "metrics.csv").exists() or ckpt_path.exists():
             raise ConfigError(f"out: {out} already holds a run; pass --resume or choose another directory")
     spec = _load_compiled_spec(cfg.spec)
@@ -214,8 +238,22 @@ def train(
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     envs = make_vec_env(cfg.env_id, cfg.num_envs, cfg.env_kwargs)
+    if not resume:
+        try:
+            source = cost_source(cfg, env_reports_cost(cfg.env_id, cfg.env_kwargs, cfg.seed))
+        except ConfigError:
+            envs.close()
+            raise
+    spec_cost = SpecCost(source, cfg.constraint_scale)
     obs_space, act_space = envs.single_observation_space, envs.single_action_space
     obs_dim = int(obs_space.shape[0]) if obs_space.shape else 0
+    if len(obs_space.shape or ()) != 1:
+        envs.close()
+        raise ConfigError(
+            f"env_id: {cfg.env_id}'s observations are {obs_space}, not a vector: specs read obs[i] and the "
+            "networks take a flat Box; register the env wrapped in gymnasium.wrappers.FlattenObservation "
+            "(one-hot for Discrete, flat for Dict and Tuple) and train on that id"
+        )
     if spec.spec.obs_size > obs_dim:
         raise ConfigError(
             f"spec: {cfg.spec} reads obs[{spec.spec.obs_size - 1}] but {cfg.env_id} has {obs_dim}"
@@ -248,7 +286,8 @@ def train(
         _truncate_lines(out / "metrics.csv", rows_written + 1)
         _truncate_lines(out / "updates.jsonl", updates_written)
     else:
-        meta = {"config": cfg.to_dict(), "env_seeds": collector.seeds, "torch_seed": cfg.seed}
+        meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
+        meta.update(env_seeds=collector.seeds, torch_seed=cfg.seed)
         (out / "config.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         with open(out / "metrics.csv", "w", newline="", encoding="utf-8") as f:
             csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)
@@ -274,7 +313,7 @@ def train(
     assert cfg.num_steps is not None and cfg.lr is not None
     total = cfg.num_updates
     update = start
-    bar = _Progress(total, start, cfg.batch_size) if progress else None
+    bar = _Progress(total, start, cfg.batch_size, progress_every) if progress and start < total else None
     writer = writer_cls(str(out / "tensorboard")) if writer_cls is not None else None
     try:
         for update in range(start, total):
@@ -286,6 +325,7 @@ def train(
             buf.layouts = stack_objects(spec, buf.objects)
             next_obs = buf.next_raw_obs.reshape(-1, obs_dim)
             buf.next_holds = spec.holds(next_obs, buf.layouts).reshape(cfg.num_steps, cfg.num_envs)
+            spec_cost.apply(buf, spec, next_obs)
             stats = algo.process_rollout(buf)
             algo.compute_advantages(buf)
             rows = tracker.update(buf, global_step)
@@ -293,6 +333,7 @@ def train(
             mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
             stats.update(algo.update(buf, mean_cost))
             stats.update(algo.filter_stats.pop())
+            rows = blank_missing(rows, source == "none", cfg.spec is None)
             episodes.extend(rows)
             with open(out / "metrics.csv", "a", newline="", encoding="utf-8") as f:
                 csv.writer(f, lineterminator="\n").writerows(rows)
@@ -314,7 +355,7 @@ def train(
             if (update + 1) % cfg.checkpoint_every == 0 or update + 1 == total:
                 checkpoint(update + 1)
         else:
-            update = total
+            update = max(total, start)  # a resumed run that already has its steps trains no further
         if stop_after is not None and update < total:
             checkpoint(update)
     finally:
@@ -323,7 +364,7 @@ def train(
             bar.close()
         if writer is not None:
             writer.close()
-    return TrainResult(out, update, global_step, episodes, algo)
+    return TrainResult(out, update, global_step, episodes, algo, source, start, total)
 
 
 def _finite(v: float) -> float | None:

@@ -60,15 +60,29 @@ def test_shipped_config_validates(path: Path) -> None:
 
 
 def test_main_table_grid() -> None:
+    """The main table's trials, resolved as ``s3formal train`` resolves them: every env with every method
+    and seed, the System III rows on the paper's fixed objective (the rows docs/RESULTS.md reports) with
+    their own settings, the baselines with the same cost limit and budget."""
+    from s3formal.rl.config import TrainConfig, resolve
+
     cfg = load_experiment(ROOT / "experiments" / "main_table.toml")
-    assert [m.method for m in cfg.methods] == ["ppo", "ppo-lag", "trpo", "trpo-lag", "system3", "system3"]
     assert len(cfg.trials("paper")) == 6 * 6 * 5
-    assert len(cfg.trials("laptop")) == 6 * 6 * 3
-    look = [t for t in cfg.trials("laptop") if t.method == "system3-lookahead"]
-    assert look and all(
-        t.config["lookahead"] == "model" and t.config["constraint_shift"] == 1.0 for t in look
+    trials = cfg.trials("laptop")
+    assert len(trials) == 6 * 6 * 3
+    resolved = {t.key: resolve(TrainConfig.from_dict(t.config)) for t in trials}
+    assert {r.total_steps for r in resolved.values()} == {100_000}
+    assert {(r.env_id, r.seed) for r in resolved.values()} == {(e.id, s) for e in cfg.envs for s in (0, 1, 2)}
+    by_method: dict[str, list[TrainConfig]] = {}
+    for t in trials:
+        by_method.setdefault(t.method, []).append(resolved[t.key])
+    assert set(by_method) == {"ppo", "ppo-lag", "trpo", "trpo-lag", "system3", "system3-lookahead"}
+    for name in ("system3", "system3-lookahead"):
+        assert all(r.constraint_objective == "fixed" and r.lr == 1e-3 for r in by_method[name])
+    assert all(
+        r.lookahead == "model" and r.constraint_shift == 1.0 and r.constraint_scale == 0.05
+        for r in by_method["system3-lookahead"]
     )
-    assert all(t.config["constraint_scale"] == 0.05 for t in look)
+    assert len({r.cost_limit for m in ("ppo-lag", "trpo-lag") for r in by_method[m]}) == 1
     agents = {(e.agent, e.setting) for e in cfg.envs}
     assert agents == {(a, s) for a in ("Point", "Car", "Doggo") for s in ("static", "static+moving")}
 

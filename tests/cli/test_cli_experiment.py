@@ -1,0 +1,71 @@
+"""``s3formal experiment`` end to end: stale trials are refused, progress lines when not on a terminal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tests.cli.conftest import ROOT, Cli
+
+SWEEP = """
+name = "stale"
+methods = ["ppo"]
+seeds = 1
+eval_episodes = 1
+[train]
+num_envs = 2
+num_steps = 32
+update_epochs = 1
+num_minibatches = 2
+[[envs]]
+id = "s3formal/ConstrainedCartPole-v0"
+spec = "{spec}"
+[scale.smoke]
+steps = {steps}
+"""
+
+
+def test_a_changed_config_is_refused_until_rerun_changed(cli: Cli, tmp_path: Path) -> None:
+    cfg, out = tmp_path / "sweep.toml", tmp_path / "out"
+    spec = ROOT / "specs" / "cartpole.s3"
+    cfg.write_text(SWEEP.format(spec=spec, steps=64), encoding="utf-8")
+    args = ("experiment", str(cfg), "--out", str(out), "--workers", "1", "--no-aggregate")
+    r = cli(*args)
+    assert r.returncode == 0, r.stderr
+    assert "1 trial, 0 already done, 1 ok, 0 failed" in r.stdout
+    # not a terminal: one plain line per finished trial, no progress bar
+    assert "sweep: [1/1] ppo__ConstrainedCartPole__s0: ok (return " in r.stderr
+    assert "\r" not in r.stderr
+
+    again = cli(*args)
+    assert again.returncode == 0 and "1 already done" in again.stdout
+    assert "sweep: 1/1 trials already done" in again.stderr
+
+    cfg.write_text(SWEEP.format(spec=spec, steps=128), encoding="utf-8")
+    r = cli(*args)
+    assert r.returncode == 2
+    assert r.stderr.startswith("s3formal: error: out: 1 trial in ")
+    assert "ppo__ConstrainedCartPole__s0: total_steps" in r.stderr and "--rerun-changed" in r.stderr
+    r = cli(*args, "--rerun-changed")
+    assert r.returncode == 0, r.stderr
+    assert "0 already done, 1 ok" in r.stdout
+    recorded = out / "trials" / "ppo__ConstrainedCartPole__s0" / "config.json"
+    assert '"total_steps": 128' in recorded.read_text()
+    assert cli(*args, "--no-progress").stderr == ""
+
+
+def test_stale_fields_name_changes_and_allow_fields_added_since(tmp_path: Path) -> None:
+    import json
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.config import TrainConfig, resolve
+
+    run = tmp_path / "trial"
+    run.mkdir()
+    config = {"env_id": "CartPole-v1", "method": "ppo", "total_steps": 64, "seed": 0}
+    job = {"kind": "train", "dir": str(run), "config": config}
+    assert stale_fields(job) == []  # not started
+    recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
+    del recorded["cost"]  # a run from before the cost setting
+    (run / "config.json").write_text(json.dumps({"config": recorded}))
+    assert stale_fields(job) == []
+    assert stale_fields({**job, "config": {**config, "cost": "env", "gamma": 0.9}}) == ["cost", "gamma"]
