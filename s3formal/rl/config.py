@@ -134,7 +134,7 @@ class TrainConfig:
     slow_reward_warning: float = 2.0
     # run control
     checkpoint_every: int = 10  # updates
-    device: str = "cpu"
+    device: str = "cpu"  # the only device accepted (resolve says why)
     threads: int = 1  # torch.set_num_threads for the run (small MLPs are fastest on one); 0 = torch's default
 
     def to_dict(self) -> dict[str, Any]:
@@ -304,8 +304,12 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             raise ConfigError(f"{name}: must be a non-empty list of positive layer widths, got {v!r}")
     if not isinstance(out.env_kwargs, dict):
         raise ConfigError("env_kwargs: must be a mapping of keyword arguments")
-    if out.device != "cpu" and not out.device.startswith("cuda"):
-        raise ConfigError(f"device: must be 'cpu' or 'cuda[:N]', got {out.device!r}")
+    if out.device != "cpu":
+        # accepted and ignored until now: training runs on the CPU only (docs/ALGORITHMS.md, "Device")
+        raise ConfigError(
+            f"device: training runs on the CPU only, got {out.device!r}: the policies are small MLPs stepped "
+            "one env step at a time, and the constraint reward's distance solver is CPU-only (numpy, cvxpy)"
+        )
     from s3formal.rl.constraint import reward_config
 
     reward_config(out.constraint_reward, out.constraint_scale)  # mode and scale are checked here

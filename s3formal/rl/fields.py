@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from s3formal.rl.config import ALIASES, METHOD_DEFAULTS, TrainConfig
+from s3formal.rl.config import ALIASES, METHOD_DEFAULTS, PRESETS, TrainConfig
 
 __all__ = ["FIELD_HELP", "format_fields"]
 
@@ -70,14 +70,19 @@ FIELD_HELP: dict[str, str] = {
     "lookahead_samples": "look-ahead: candidate actions per step (Box action spaces)",
     "lookahead_horizon": "look-ahead model: predicted steps with the candidate action held",
     "checkpoint_every": "updates between checkpoints",
-    "device": "torch device: cpu or cuda[:N]",
+    "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",
 }
 
 
 def _default(f: dataclasses.Field) -> str:  # type: ignore[type-arg]
-    if f.name in METHOD_DEFAULTS["ppo"]:
-        return "by method: " + ", ".join(f"{m} {d[f.name]:g}" for m, d in METHOD_DEFAULTS.items())
+    by_method = {m: d[f.name] for m, d in METHOD_DEFAULTS.items() if f.name in d}
+    preset = {p: d[f.name] for p, d in PRESETS.items() if f.name in d}
+    parts = [f"{m} {v:g}" for m, v in by_method.items()]
+    if preset:  # System III's fields: its presets fill them
+        parts.append("system3: " + ", ".join(f"{v!r} ({p})" for p, v in preset.items()))
+    if parts:
+        return ("by method: " if by_method else "by preset: ") + ", ".join(parts)
     value = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
     if isinstance(value, tuple):
         value = list(value)

@@ -96,3 +96,16 @@ def test_ctrl_c_names_the_checkpoint_and_the_resume_command(tmp_path: Path) -> N
     assert f"s3formal: interrupted; the last checkpoint is {run / 'checkpoint.pt'} (update " in err
     assert f"resume with:\n    s3formal train --resume --out {run} --steps 10000000" in err
     assert "Traceback" not in err
+
+
+def test_a_device_other_than_cpu_is_refused(cli: Cli, tmp_path: Path) -> None:
+    """``--set device=cuda`` was accepted and ignored; now it is refused before anything is written, and
+    ``device=cpu`` trains."""
+    base = ["train", "--env", "s3formal/Point1D-v0", "--spec", "specs/point1d.s3", "--method", "ppo"]
+    base += ["--steps", "128", *SMALL]
+    p = cli(*base, "--set", "device=cuda", "--out", str(tmp_path / "gpu"))
+    assert p.returncode != 0 and "device: training runs on the CPU only" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr and not (tmp_path / "gpu").exists()
+    p = cli(*base, "--set", "device=cpu", "--out", str(tmp_path / "cpu"))
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "cpu" / "checkpoint.pt").exists()

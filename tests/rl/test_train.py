@@ -193,6 +193,16 @@ def test_bad_configs_name_the_field(tmp_path: Path) -> None:
         ({"lr": -1.0}, "lr"),
         ({"spec": str(Path(GRID[1]).parent / "point_goal.s3")}, "spec"),  # the grid has no hazards
         ({"spec": CARTPOLE[1]}, "spec"),  # reads obs[3] of a 2-dimensional observation
+        ({"device": "cuda"}, "device"),  # CPU only: refused, never accepted and ignored
+        ({"device": "cuda:0"}, "device"),
+        ({"preset": "fast"}, "preset"),
+        ({"constraint_objective": "greedy"}, "constraint_objective"),
+        ({"constraint_shift": 1.0}, "constraint_shift"),  # only the fixed objective reads it
+        ({"ignore_env_reward": True}, "ignore_env_reward"),
+        ({"satisfaction_target": 1.5}, "satisfaction_target"),
+        ({"model_lr": 0.0}, "model_lr"),
+        ({"model_max_grad_norm": -1.0}, "model_max_grad_norm"),
+        ({"slow_reward_warning": -1.0}, "slow_reward_warning"),
     ]
     for i, (kw, field) in enumerate(bad):
         cfg = tiny(GRID, "system3", tmp_path / f"r{i}")

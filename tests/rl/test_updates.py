@@ -34,6 +34,7 @@ T, N = 6, 2
 
 def _algo(method: str, action_space: gym.Space, **kw: Any) -> Any:
     base: dict[str, Any] = {"update_epochs": 1, "num_minibatches": 1, "max_grad_norm": 1e9, "hidden": (8,)}
+    base["spec"] = str(ROOT / "specs" / "point1d.s3")
     cfg = resolve(TrainConfig(method=method, **{**base, **kw}))
     torch.manual_seed(0)
     return build_algorithm(cfg, OBS, action_space, SPEC)
@@ -378,3 +379,46 @@ def test_system3_groups_have_their_own_learning_rates() -> None:
     assert not model_params & {id(p) for p in groups["policy"]["params"]}
     algo.scale_lr(0.5)
     assert groups["policy"]["lr"] == 1.5e-4 and groups["model"]["lr"] == 5e-4
+
+
+def test_system3_adaptive_objective_in_closed_form(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The recommended objective on a hand-made rollout: the cost channel is ``1 - r_c`` of the predicted
+    state (0 where it satisfies the spec), the reward stays ``r_e``; the multiplier takes one step against
+    ``1 - satisfaction_target`` on the predicted violation rate; the policy update gets
+    ``(std(A^R) - lambda A^C / sigma_C) / (1 + lambda)`` with ``sigma_C`` the deviation of all the cost
+    advantages seen so far (two rollouts here: the deviation of both together)."""
+    import s3formal.rl.system3 as system3
+
+    algo = _algo("system3", gym.spaces.Box(-1, 1, (1,)), constraint_reward="binary", satisfaction_target=0.9)
+    assert algo.adaptive and algo.cost_critic is not None
+    seen: list[torch.Tensor] = []
+    monkeypatch.setattr(system3, "ppo_update", lambda a, b, adv: (seen.append(adv.clone()), {})[1])
+    all_cost_adv = []
+    for k in range(2):
+        buf = _buffer(algo)
+        buf.env_rewards += 0.25 * (k + 1)
+        buf.rewards = buf.env_rewards.clone()
+        buf.raw_obs[1:, :, 0] += torch.linspace(-0.6, 1.2, T * N).reshape(T, N)  # some cross x = 0.6
+        with torch.no_grad():
+            pred = algo._predict(buf).to(SPEC.dtype)
+        holds = SPEC.holds(pred, {}).reshape(T, N)
+        algo.process_rollout(buf)
+        v = buf.valid
+        assert torch.equal(buf.rewards, buf.env_rewards)  # the reward is the task's alone
+        assert torch.equal(buf.train_costs[v], (~holds[v]).float()) and float(buf.train_costs[~v].sum()) == 0
+        rate = float((~holds[v]).float().mean())
+        assert 0 < rate < 1 and algo.violation_rate == pytest.approx(rate)
+        algo.compute_advantages(buf)
+        lam_before = algo.multiplier.value
+        algo.update(buf, None)
+        lam = algo.multiplier.value
+        assert (lam > lam_before) == (rate > 0.1) and lam != lam_before
+        flat_v = v.reshape(-1)
+        a_r, a_c = buf.flat("advantages")[flat_v], buf.flat("cost_advantages")[flat_v]
+        all_cost_adv.append(a_c.double())
+        sigma = float(torch.cat(all_cost_adv).std(unbiased=False))
+        expected = ((a_r - a_r.mean()) / a_r.std(unbiased=False) - lam * (a_c - a_c.mean()) / sigma) / (
+            1 + lam
+        )
+        assert torch.allclose(seen[-1][flat_v], expected.float(), atol=1e-5)
+        assert algo.term_scale == pytest.approx(lam / (1 + lam))
