@@ -28,6 +28,7 @@ from s3formal.rl.gae import gae
 from s3formal.rl.lagrange import Lagrange, Multiplier, PIDLagrange, penalised_advantage
 from s3formal.rl.lookahead import ActionFilter, FilterStats, GridShield, grid_models, select_actions
 from s3formal.rl.nets import ActorCritic, Critic
+from s3formal.rl.safety_layer import SafetyLayer
 
 __all__ = ["Algorithm", "CostLimited", "lagrangian_advantage", "make_multiplier", "standardise"]
 
@@ -76,7 +77,7 @@ class Algorithm:
         obs_dim = int(obs_space.shape[0])  # type: ignore[index]
         self.cost_critic: Critic | None = Critic(obs_dim, cfg.hidden) if self.uses_cost_critic else None
         self.extra = nn.ModuleDict()  # further trainable modules (System III's forward model)
-        self.filter: ActionFilter | None = None  # the look-ahead filter, set by attach_filter
+        self.filter: ActionFilter | SafetyLayer | None = None  # set by attach_filter
         self.filter_stats = FilterStats()
         self.obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None  # raw -> the policy's input
         self.build()
@@ -145,8 +146,11 @@ class Algorithm:
         layout: Mapping[str, Any],
         deterministic: bool = False,
     ) -> torch.Tensor:
-        """The look-ahead filter's choice among the policy's candidate actions."""
+        """The look-ahead filter's choice among the policy's candidate actions, or the safety layer's
+        correction of the policy's proposal (``lookahead = "project"``)."""
         assert self.filter is not None
+        if isinstance(self.filter, SafetyLayer):
+            return self.filter.select(dist, raw, obs, layout, deterministic, self.filter_stats)
         return select_actions(
             self.filter,
             dist,
@@ -173,12 +177,14 @@ class Algorithm:
             return self.filtered(self.ac.dist(obs), obs, raw, layout, deterministic)
         return self.ac.act(obs, deterministic)[0]
 
-    def make_filter(self, envs: list[Any]) -> ActionFilter | None:
+    def make_filter(self, envs: list[Any]) -> ActionFilter | SafetyLayer | None:
         """The run's look-ahead filter (``cfg.lookahead``) for ``envs`` (the gymnasium envs it acts in)."""
         if self.cfg.lookahead == "exact":
             return GridShield(self.spec, grid_models(envs))
-        if self.cfg.lookahead == "model":
-            raise ConfigError("lookahead: 'model' needs System III's forward model (method = system3)")
+        if self.cfg.lookahead in ("model", "project"):
+            raise ConfigError(
+                f"lookahead: {self.cfg.lookahead!r} needs System III's forward model (method = system3)"
+            )
         return None
 
     def to_env(self, actions: torch.Tensor) -> np.ndarray:

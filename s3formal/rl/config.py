@@ -127,9 +127,11 @@ class TrainConfig:
     ignore_env_reward: bool = False
     constraint_shift: float | None = None  # "fixed": r = r_e + r_c - shift; 1 = the penalty form
     # look-ahead action filter (beyond the paper; s3formal.rl.lookahead)
-    lookahead: str = "off"  # "off", "model" (System III's forward model) or "exact" (the grid's known P)
+    # "off", "model" (System III's forward model), "exact" (the grid's known P) or "project" (the minimal
+    # correction of the policy's action through the model: safety_layer.py)
+    lookahead: str = "off"
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
-    lookahead_horizon: int = 1  # "model": predicted steps with the candidate action held
+    lookahead_horizon: int = 1  # "model", "project": predicted steps with the action held
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -289,11 +291,13 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     _check_spec_needs(out)
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
-    if out.lookahead not in ("off", "model", "exact"):
-        raise ConfigError(f"lookahead: must be 'off', 'model' or 'exact', got {out.lookahead!r}")
-    if out.lookahead == "model" and out.method != "system3":
+    if out.lookahead not in ("off", "model", "exact", "project"):
         raise ConfigError(
-            "lookahead: 'model' filters actions with System III's forward model (method = system3); "
+            f"lookahead: must be 'off', 'model', 'exact' or 'project', got {out.lookahead!r}"
+        )
+    if out.lookahead in ("model", "project") and out.method != "system3":
+        raise ConfigError(
+            f"lookahead: {out.lookahead!r} uses System III's forward model (method = system3); "
             f"{out.method} has none ('exact' works with any method on the slippery grid)"
         )
     if out.base not in ("ppo", "a2c"):

@@ -64,6 +64,7 @@ from s3formal.rl.constraint import MarginShaping, make_constraint_reward, shapin
 from s3formal.rl.lookahead import ActionFilter, ModelLookahead
 from s3formal.rl.nets import action_dim, encode_actions, mlp
 from s3formal.rl.ppo import PPO, ppo_update
+from s3formal.rl.safety_layer import SafetyLayer
 
 __all__ = ["ForwardModel", "System3A2C", "System3PPO", "make_system3"]
 
@@ -237,15 +238,16 @@ class System3Mixin(Algorithm):
         model = {"params": list(self.model.parameters()), "lr": lr, "max_grad_norm": clip, "name": "model"}
         return [*super().param_groups(), model]
 
-    def make_filter(self, envs: list[Any]) -> ActionFilter | None:
+    def make_filter(self, envs: list[Any]) -> ActionFilter | SafetyLayer | None:
+        space = self.action_space
+
+        def predict(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+            return self.model(raw, norm, encode_actions(space, a))
+
         if self.cfg.lookahead == "model":
-            space = self.action_space
-            return ModelLookahead(
-                self.spec,
-                lambda raw, norm, a: self.model(raw, norm, encode_actions(space, a)),
-                self.cfg.lookahead_horizon,
-                self.obs_norm,
-            )
+            return ModelLookahead(self.spec, predict, self.cfg.lookahead_horizon, self.obs_norm)
+        if self.cfg.lookahead == "project":
+            return SafetyLayer(self.spec, predict, space, self.cfg.lookahead_horizon, self.obs_norm)
         return super().make_filter(envs)
 
     @property
@@ -334,8 +336,8 @@ class System3Mixin(Algorithm):
             names = ", ".join(c.name for c in spec.constraints)
             warnings.warn(
                 f"System III: the {self.constraint_reward.name} constraint reward of spec {spec.name!r} "
-                f"(constraints {names}) took {seconds:.1f} s for the rollout's {n} predicted states: the "
-                "distance to its feasible set has no closed form here and is solved numerically. "
+                f"(constraints {names}) took {seconds:.1f} s for the rollout's {n} predicted states (the "
+                "distance to its feasible set dominates that time). "
                 "--set constraint_reward=margin or binary needs no solver; --set slow_reward_warning=0 "
                 "silences this warning",
                 RuntimeWarning,
