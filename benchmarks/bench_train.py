@@ -4,7 +4,9 @@ with its ratio against a baseline measured in the same run (the machine is noisy
     python benchmarks/bench_train.py [--quick] [--steps N]
 
 * System III's wall time per env step against PPO's on ``s3formal/PointGoal1-v0`` with the default settings
-  (4 envs x 128 steps, 10 epochs of 4 minibatches; System III's default graded reward) (target: <= 1.3x);
+  (4 envs x 128 steps, 10 epochs of 4 minibatches; System III's recommended preset: graded reward, adaptive
+  objective with its cost critic) (target: <= 1.3x), the paper preset, and the recommended preset with the
+  safety layer (``lookahead = "project"``, 5 predicted steps) (target: <= 1.5x);
 * our PPO on ``s3formal/ConstrainedCartPole-v0``, steps/s with 1 env and 8 envs, against SB3's PPO with the
   same hyper-parameters (n_steps 128, minibatch = batch / 4, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
   clip 0.2, separate tanh (64, 64) policy and value nets), when stable-baselines3 is installed;
@@ -114,8 +116,18 @@ def main() -> None:
         print(
             f"  System III   {s3_t * 1e3:8.3f} ms/step  {1 / s3_t:8.0f} steps/s  {ratio:.2f}x PPO ({verdict})"
         )
+        paper_t = ours(POINT, "system3", steps, tmp, preset="paper")
+        print(
+            f"  paper preset {paper_t * 1e3:8.3f} ms/step  {1 / paper_t:8.0f} steps/s  {paper_t / ppo_t:.2f}x PPO"
+        )
+        layer_t = ours(POINT, "system3", steps, tmp, lookahead="project", lookahead_horizon=5)
+        verdict = "ok" if layer_t / ppo_t <= 1.5 else "OVER the 1.5x target"
+        print(
+            f"  + layer      {layer_t * 1e3:8.3f} ms/step  {1 / layer_t:8.0f} steps/s  {layer_t / ppo_t:.2f}x PPO "
+            f"(safety layer, 5 predicted steps; {verdict})"
+        )
         look: dict[str, Any] = {"lookahead": "model", "lookahead_horizon": 10, "constraint_scale": 0.05}
-        la_t = ours(POINT, "system3", steps, tmp, constraint_shift=1.0, **look)
+        la_t = ours(POINT, "system3", steps, tmp, preset="paper", constraint_shift=1.0, **look)
         print(
             f"  + look-ahead {la_t * 1e3:8.3f} ms/step  {1 / la_t:8.0f} steps/s  {la_t / ppo_t:.2f}x PPO "
             "(8 sampled actions x 10 predicted steps per step; the experiments' setting)"
