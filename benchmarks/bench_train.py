@@ -117,14 +117,13 @@ def main() -> None:
             f"  System III   {s3_t * 1e3:8.3f} ms/step  {1 / s3_t:8.0f} steps/s  {ratio:.2f}x PPO ({verdict})"
         )
         paper_t = ours(POINT, "system3", steps, tmp, preset="paper")
-        print(
-            f"  paper preset {paper_t * 1e3:8.3f} ms/step  {1 / paper_t:8.0f} steps/s  {paper_t / ppo_t:.2f}x PPO"
-        )
+        line = f"  paper preset {paper_t * 1e3:8.3f} ms/step  {1 / paper_t:8.0f} steps/s"
+        print(f"{line}  {paper_t / ppo_t:.2f}x PPO")
         layer_t = ours(POINT, "system3", steps, tmp, lookahead="project", lookahead_horizon=5)
         verdict = "ok" if layer_t / ppo_t <= 1.5 else "OVER the 1.5x target"
         print(
-            f"  + layer      {layer_t * 1e3:8.3f} ms/step  {1 / layer_t:8.0f} steps/s  {layer_t / ppo_t:.2f}x PPO "
-            f"(safety layer, 5 predicted steps; {verdict})"
+            f"  + layer      {layer_t * 1e3:8.3f} ms/step  {1 / layer_t:8.0f} steps/s  "
+            f"{layer_t / ppo_t:.2f}x PPO (safety layer, 5 predicted steps; {verdict})"
         )
         look: dict[str, Any] = {"lookahead": "model", "lookahead_horizon": 10, "constraint_scale": 0.05}
         la_t = ours(POINT, "system3", steps, tmp, preset="paper", constraint_shift=1.0, **look)
