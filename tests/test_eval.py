@@ -214,3 +214,29 @@ def test_a_quantifier_over_an_empty_set_is_its_neutral_value_without_its_body() 
         Batch(obs[:2].clone().requires_grad_(), {}, {"G": SetValue(*masked, False, True)})
     )
     assert skipped.tolist() == [math.inf, math.inf] and not skipped.requires_grad  # the body never ran
+
+
+def test_take_layouts_and_take_batch_select_rows() -> None:
+    """The one home of row selection: indices or slices of the objects and masked sets, rows repeated in
+    place, flags kept, layouts shared by the batch (one row) kept as they are."""
+    import torch
+
+    from s3formal.eval.inputs import Batch, SetValue, take_batch, take_layouts
+
+    vals = torch.arange(12.0).reshape(3, 2, 2)
+    mask = torch.tensor([[True, False], [True, True], [False, False]])
+    objects = {"goal": torch.tensor([[0.0, 1.0], [2.0, 3.0], [4.0, 5.0]]), "hs": SetValue(vals, mask)}
+    got = take_layouts(objects, torch.tensor([2, 0]), repeat=2)
+    assert got["goal"].tolist() == [[4.0, 5.0], [4.0, 5.0], [0.0, 1.0], [0.0, 1.0]]
+    assert got["hs"].mask.tolist() == [[False, False], [False, False], [True, False], [True, False]]
+    assert torch.equal(got["hs"].values[2], vals[0])
+    sl = take_layouts(objects, slice(1, 3))
+    assert sl["goal"].tolist() == [[2.0, 3.0], [4.0, 5.0]] and sl["hs"].values._base is not None
+    b = Batch(
+        torch.zeros(3, 2),
+        {"goal": objects["goal"], "shared": torch.zeros(1, 2)},
+        {"hs": SetValue(vals, mask)},
+    )
+    tb = take_batch(b, torch.tensor([1]), torch.ones(1, 2))
+    assert tb.obs.tolist() == [[1.0, 1.0]] and tb.objects["goal"].tolist() == [[2.0, 3.0]]
+    assert tb.objects["shared"] is b.objects["shared"] and tb.sets["hs"].mask.tolist() == [[True, True]]

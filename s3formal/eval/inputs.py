@@ -141,3 +141,31 @@ def _set_value(name: str, k: int, count: int | None, raw: Any, b: int, dtype: to
         m = mask.reshape(mask.shape + (1,) * len(elem_shape))
         values = torch.where(m, values, torch.zeros((), dtype=dtype))
     return SetValue(values, mask, full, empty=not bool(mask.any()))
+
+
+def take_layouts(objects: Mapping[str, Any], rows: torch.Tensor | slice, repeat: int = 1) -> dict[str, Any]:
+    """Rows ``rows`` (indices, or a slice: views) of a batch of layouts, the objects' tensors and the
+    :class:`SetValue` sets with a batch dimension, each row repeated ``repeat`` times in place (row ``i``
+    becomes ``repeat`` consecutive rows). A subset keeps the set's ``full`` and ``empty`` flags: a subset of
+    full rows is full, of rows without elements has none."""
+    out: dict[str, Any] = {}
+    for k, v in objects.items():
+        if isinstance(v, SetValue):
+            vals, mask = v.values[rows], v.mask[rows]
+            if repeat != 1:
+                vals, mask = vals.repeat_interleave(repeat, 0), mask.repeat_interleave(repeat, 0)
+            out[k] = SetValue(vals, mask, v.full, v.empty)
+        else:
+            out[k] = v[rows] if repeat == 1 else v[rows].repeat_interleave(repeat, 0)
+    return out
+
+
+def take_batch(b: Batch, rows: torch.Tensor | slice, obs: torch.Tensor) -> Batch:
+    """The already checked layouts of ``rows`` of ``b`` (a layout shared by the batch, with one row, is
+    kept as it is) with the observations ``obs``: no re-validation."""
+    objects = {k: v if v.shape[0] == 1 else v[rows] for k, v in b.objects.items()}
+    sets = {
+        k: v if v.values.shape[0] == 1 else SetValue(v.values[rows], v.mask[rows], v.full, v.empty)
+        for k, v in b.sets.items()
+    }
+    return Batch(obs, objects, sets)

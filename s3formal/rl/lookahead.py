@@ -52,7 +52,7 @@ from torch.distributions import Categorical, Distribution
 
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.eval.inputs import SetValue
+from s3formal.eval.inputs import take_layouts
 from s3formal.rl.constraint import stack_objects
 
 __all__ = [
@@ -87,14 +87,6 @@ class ActionFilter(Protocol):
     ) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
-def _take(objects: Mapping[str, Any], idx: torch.Tensor) -> dict[str, Any]:
-    """Rows ``idx`` of a batch of layouts (tensors and masked sets with a batch dimension)."""
-    out: dict[str, Any] = {}
-    for k, v in objects.items():
-        out[k] = SetValue(v.values[idx], v.mask[idx], v.full, v.empty) if isinstance(v, SetValue) else v[idx]
-    return out
-
-
 class ModelLookahead:
     """Acceptable = positive spec margin on every state of the learned model's ``horizon``-step prediction
     with the candidate action held; score = the mean violation ``mean_h min(rho_h, 0)`` over them."""
@@ -124,7 +116,8 @@ class ModelLookahead:
             raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
             states.append(raw)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * M, D), one spec call over all of them
-        objects = _take(stack_objects(self.spec, [layout]), env.repeat(self.horizon))  # each state's env
+        env_rows = env.repeat(self.horizon)  # the env of each predicted state
+        objects = take_layouts(stack_objects(self.spec, [layout]), env_rows)
         margin = self.spec.margin(pred, objects).reshape(self.horizon, -1)  # (H, M)
         # acceptable: safe on every predicted state; score (used when nothing is acceptable): the mean
         # violation over the horizon, so that leaving a hazard sooner, or entering it later, ranks higher

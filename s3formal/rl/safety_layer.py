@@ -35,8 +35,9 @@ from torch.distributions import Distribution
 
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
+from s3formal.eval.inputs import take_layouts
 from s3formal.rl.constraint import stack_objects
-from s3formal.rl.lookahead import FilterStats, Predict, _take
+from s3formal.rl.lookahead import FilterStats, Predict
 
 __all__ = ["SafetyLayer"]
 
@@ -77,7 +78,7 @@ class SafetyLayer:
             states.append(raw)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * N, D), step-major
         env = torch.arange(n).repeat(self.horizon)
-        objects = _take(stack_objects(self.spec, [layout]), env)
+        objects = take_layouts(stack_objects(self.spec, [layout]), env)
         return self.spec.margin(pred, objects).reshape(self.horizon, n).T
 
     def correct(
@@ -94,7 +95,7 @@ class SafetyLayer:
             return out, unsafe, unsafe
         idx = torch.nonzero(unsafe).flatten()
         sub_raw, sub_norm, b = raw[idx], norm[idx], a[idx].clone()
-        sub_layout = _take(stack_objects(self.spec, [layout]), idx)
+        sub_layout = take_layouts(stack_objects(self.spec, [layout]), idx)
         for _ in range(self.iters):
             b.requires_grad_(True)
             m = self.margins(sub_raw, sub_norm, b, sub_layout)  # (K, H)

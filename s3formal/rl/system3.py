@@ -55,7 +55,7 @@ import torch
 from torch import nn
 
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.eval.inputs import Batch, SetValue
+from s3formal.eval.inputs import Batch, take_batch, take_layouts
 from s3formal.rl.a2c import A2C, a2c_update
 from s3formal.rl.base import Algorithm, lagrangian_advantage, make_multiplier
 from s3formal.rl.buffer import RolloutBuffer
@@ -169,30 +169,6 @@ class ForwardModel(nn.Module):
         self.delta_count.copy_(total)
         std = (self.delta_m2 / total).sqrt()
         self.delta_std.copy_(std.clamp_min(1e-6))  # a constant dimension: its delta is mu_D exactly
-
-
-def _index_objects(objects: dict[str, Any], idx: torch.Tensor, repeat: int = 1) -> dict[str, Any]:
-    """The layouts of the flat transitions ``idx``, each repeated ``repeat`` times (for all actions)."""
-    out: dict[str, Any] = {}
-    for k, v in objects.items():
-        if isinstance(v, SetValue):
-            out[k] = SetValue(
-                v.values[idx].repeat_interleave(repeat, 0), v.mask[idx].repeat_interleave(repeat, 0), v.full
-            )
-        else:
-            out[k] = v[idx].repeat_interleave(repeat, 0)
-    return out
-
-
-def _batch_rows(b: Batch, rows: torch.Tensor | slice, obs: torch.Tensor) -> Batch:
-    """The already checked layouts of ``rows`` (indices, or a slice: views) of ``b`` with the observations
-    ``obs`` (no re-validation)."""
-    objects = {k: v if v.shape[0] == 1 else v[rows] for k, v in b.objects.items()}
-    sets = {
-        k: v if v.values.shape[0] == 1 else SetValue(v.values[rows], v.mask[rows], v.full, v.empty)
-        for k, v in b.sets.items()
-    }
-    return Batch(obs, objects, sets)
 
 
 class System3Mixin(Algorithm):
@@ -323,7 +299,7 @@ class System3Mixin(Algorithm):
             self._x[perm],
             self._target[perm],
             self._base[perm],
-            _batch_rows(self._layout_batch, perm, empty),
+            take_batch(self._layout_batch, perm, empty),
         )
 
     def _warn_if_slow(self, seconds: float, n: int) -> None:
@@ -374,7 +350,7 @@ class System3Mixin(Algorithm):
                 pred = self.model.predict(
                     base.repeat_interleave(n, 0), self.model.inputs(norm.repeat_interleave(n, 0), all_a)
                 )
-                r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx, n)).float()
+                r_c = self.shaping(self.spec, pred, take_layouts(self._objects, idx, n)).float()
             c_term = -(dist.probs * r_c.reshape(-1, n)).sum(-1).mean()  # type: ignore[attr-defined]
         elif isinstance(self.shaping, MarginShaping):  # differentiable: the reparameterised path
             a = dist.rsample()
@@ -382,7 +358,7 @@ class System3Mixin(Algorithm):
             # runs only when some prediction violates the spec: elsewhere r_c = exp(min(rho, 0) / scale)
             # is exactly 1 with zero gradient (clamp passes its gradient at rho = 0, which counts)
             pred = self.model.predict(base, self.model.inputs(norm, a), detach=True)
-            rho = self.spec.margin(_batch_rows(layouts, lrows, pred.to(self.spec.dtype)))
+            rho = self.spec.margin(take_batch(layouts, lrows, pred.to(self.spec.dtype)))
             if bool((rho <= 0).any()):
                 c_term = -self.shaping.of_margin(rho).float().mean()
             else:
@@ -391,7 +367,7 @@ class System3Mixin(Algorithm):
             a = dist.sample()
             with torch.no_grad():
                 pred = self.model.predict(base, self.model.inputs(norm, a))
-                r_c = self.shaping(self.spec, pred, _index_objects(self._objects, idx)).float()
+                r_c = self.shaping(self.spec, pred, take_layouts(self._objects, idx)).float()
             c_term = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
         loss = torch.add(beta_model_loss, c_term, alpha=cfg.constraint_weight * self.term_scale)
         with torch.no_grad():

@@ -125,7 +125,7 @@ def test_grid_shield_risk_is_exact() -> None:
 def test_exact_needs_a_known_model_and_model_needs_system3(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="^lookahead: 'exact' needs an env with a known transition model"):
         grid_models([gym.make(CARTPOLE[0])])
-    with pytest.raises(ConfigError, match="^lookahead: 'model' filters actions with System III"):
+    with pytest.raises(ConfigError, match="^lookahead: 'model' uses System III's forward model"):
         resolve(tiny(CARTPOLE, "ppo", tmp_path, lookahead="model"))
     with pytest.raises(ConfigError, match="^lookahead: must be"):
         resolve(tiny(CARTPOLE, "ppo", tmp_path, lookahead="always"))
