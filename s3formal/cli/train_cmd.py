@@ -19,6 +19,7 @@ from typing import Any
 
 from s3formal.errors import ConfigError
 from s3formal.fmt import count
+from s3formal.rl.rundir import RunDir
 
 _FLAGS = {
     "env": "env_id",
@@ -82,10 +83,10 @@ def run_train(args: argparse.Namespace) -> int:
             raise ConfigError(f"{args.config}: {err}") from None
     given = {**from_file, **_overrides(args)}
     if args.resume:
-        path = Path(args.out) / "config.json"
-        if not path.is_file():
+        run_dir = RunDir(args.out)
+        if not run_dir.config_json.is_file():
             raise ConfigError(f"out: {args.out} holds no run to resume (no config.json)")
-        saved = json.loads(path.read_text(encoding="utf-8"))["config"]
+        saved = run_dir.meta()["config"]
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:
         cfg = TrainConfig.from_dict({**given, "out": args.out})

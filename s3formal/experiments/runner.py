@@ -32,6 +32,7 @@ from typing import Any
 from s3formal.errors import ConfigError
 from s3formal.experiments.config import ExperimentConfig, Trial, load_experiment
 from s3formal.fmt import count
+from s3formal.rl.rundir import RunDir
 
 __all__ = [
     "BACKENDS",
@@ -193,11 +194,11 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     """The configuration fields in which a trial's recorded ``config.json`` differs from ``job``'s resolved
     configuration (empty for a trial not yet started, and for ``kind = "values"``). A field the record
     lacks (added to TrainConfig since) counts only when it is now set away from its default."""
-    path = Path(job["dir"]) / "config.json"
-    if job.get("kind") != "train" or not path.is_file():
+    run_dir = RunDir(job["dir"])
+    if job.get("kind") != "train" or not run_dir.config_json.is_file():
         return []
     try:
-        recorded = json.loads(path.read_text(encoding="utf-8"))["config"]
+        recorded = run_dir.meta()["config"]
     except (ValueError, KeyError, TypeError):
         return ["config.json (unreadable)"]
     from s3formal.rl.config import TrainConfig, resolve

@@ -18,7 +18,6 @@ Gaussian) on one env seeded ``seed, seed + 1, ...`` and reports, over the episod
 from __future__ import annotations
 
 import csv
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -26,8 +25,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from s3formal.errors import S3FormalError
+from s3formal.errors import ConfigError, S3FormalError
 from s3formal.fmt import count
+from s3formal.rl.rundir import RunDir
 
 __all__ = ["curve_figure", "evaluate_run", "plot_runs", "read_curve"]
 
@@ -53,9 +53,10 @@ def evaluate_run(
     if episodes < 1:
         raise S3FormalError(f"--episodes must be >= 1, got {episodes}")
     run = Path(run)
-    if not (run / "config.json").is_file():
+    run_dir = RunDir(run)
+    if not run_dir.config_json.is_file():
         raise S3FormalError(f"{run} holds no run (no config.json)")
-    meta = json.loads((run / "config.json").read_text(encoding="utf-8"))
+    meta = run_dir.meta()
     cfg = resolve(TrainConfig.from_dict(meta["config"]))
     source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
@@ -187,9 +188,9 @@ def _run_labels(runs: list[str]) -> list[tuple[str, str]]:
     out = []
     for r in runs:
         try:
-            cfg = json.loads((Path(r) / "config.json").read_text(encoding="utf-8"))["config"]
+            cfg = RunDir(r).meta()["config"]
             out.append((str(cfg["env_id"]), str(cfg["method"])))
-        except (OSError, ValueError, KeyError, TypeError):
+        except (OSError, ValueError, KeyError, TypeError, ConfigError):
             out.append(("?", "?"))
     return out
 

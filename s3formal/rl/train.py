@@ -18,13 +18,8 @@ Files in the run directory ``out``:
 
 from __future__ import annotations
 
-import csv
-import json
-import math
 import os
 import random
-import sys
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,16 +32,24 @@ from s3formal.eval.evaluator import CompiledSpec
 from s3formal.lang.resolve import load_spec, parse_spec
 from s3formal.rl.base import Algorithm
 from s3formal.rl.buffer import RolloutBuffer
+from s3formal.rl.callbacks import (
+    Callback,
+    Checkpointer,
+    CsvLog,
+    JsonlLog,
+    Progress,
+    ProgressLog,
+    TensorBoardLog,
+)
 from s3formal.rl.config import TrainConfig, resolve
 from s3formal.rl.constraint import stack_objects
 from s3formal.rl.cost import Row, SpecCost, blank_missing, cost_source, env_reports_cost
 from s3formal.rl.normalize import RunningNorm
+from s3formal.rl.rundir import CHECKPOINT, METRIC_FIELDS, RunDir
 from s3formal.rl.vec import Collector, make_vec_env
 
-__all__ = ["METRIC_FIELDS", "TrainResult", "build_algorithm", "load_policy", "train"]
+__all__ = ["CHECKPOINT", "METRIC_FIELDS", "TrainResult", "build_algorithm", "load_policy", "train"]
 
-METRIC_FIELDS = ("step", "episode_return", "episode_cost", "episode_length", "satisfaction_rate")
-CHECKPOINT = "checkpoint.pt"
 
 
 def build_algorithm(cfg: TrainConfig, obs_space: Any, action_space: Any, spec: CompiledSpec) -> Algorithm:
@@ -111,25 +114,6 @@ class TrainResult:
     total_updates: int = 0  # the run's planned updates (config's num_updates)
 
 
-def _save_atomic(obj: dict[str, Any], path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def _truncate_lines(path: Path, keep: int) -> None:
-    """Keep the first ``keep`` lines of ``path`` (the rows written up to the checkpoint)."""
-    if not path.exists():
-        return
-    lines = path.read_bytes().splitlines(keepends=True)
-    path.write_bytes(b"".join(lines[:keep]))
-
-
 def _load_compiled_spec(path: str | None) -> CompiledSpec:
     """The run's spec; without one (plain methods), a spec of no constraints."""
     if path is None:
@@ -150,57 +134,41 @@ def _check_resume(cfg: TrainConfig, saved: dict[str, Any]) -> TrainConfig:
     return resolve(merged)
 
 
-def _tensorboard_writer_class() -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError as err:
+def _resolve_run(cfg: TrainConfig, run_dir: RunDir, resume: bool) -> tuple[TrainConfig, str | None]:
+    """The configuration to train (resolved; on resume, the saved one extended to ``cfg.total_steps``) and
+    the recorded cost source (None for a new run: it is decided once the env exists)."""
+    if resume:
+        if not run_dir.can_resume():
+            raise ConfigError(f"out: {run_dir.path} holds no checkpoint to resume from")
+        meta = run_dir.meta()
+        return _check_resume(cfg, meta["config"]), str(meta.get("cost_source", "env"))
+    cfg = resolve(cfg)
+    if cfg.spec is not None:
+        cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
+    if run_dir.has_run():
         raise ConfigError(
-            f"tensorboard: logging to TensorBoard needs the tensorboard package ({err}); install it with "
-            "'pip install tensorboard' or train without --tensorboard"
-        ) from None
-    return SummaryWriter
-
-
-class _Progress:
-    """Progress over the updates on stderr, with the last episodes' mean return and cost: a rich bar on a
-    terminal; elsewhere (a file, a pipe, a CI log) one plain line every ``every`` updates and at the last,
-    flushed at once (``every`` None: about 20 lines per run)."""
-
-    def __init__(self, total: int, start: int, steps_per_update: int, every: int | None = None) -> None:
-        self.per, self.total = steps_per_update, total
-        self.every = every if every is not None else max(1, -(-total // 20))
-        self.bar: Any = None
-        if not sys.stderr.isatty():
-            return
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self.bar = Progress(
-            TextColumn("[bold]train"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TextColumn("updates  {task.fields[info]}"),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
-            transient=False,
+            f"out: {run_dir.path} already holds a run; pass --resume or choose another directory"
         )
-        self.task = self.bar.add_task("train", total=total, completed=start, info="")
-        self.bar.start()
+    return cfg, None
 
-    def advance(self, update: int, rows: list[Row]) -> None:
-        info = f"step {update * self.per:,}"
-        if rows:
-            info += f"  return {np.nanmean([r[1] for r in rows]):.2f}"
-            costs = [r[2] for r in rows if math.isfinite(r[2])]
-            info += f"  cost {np.mean(costs):.2f}" if costs else ""
-        if self.bar is not None:
-            self.bar.update(self.task, completed=update, info=info)
-        elif update % self.every == 0 or update == self.total:
-            print(f"train: update {update}/{self.total}  {info}", file=sys.stderr, flush=True)
 
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
+def _check_fit(cfg: TrainConfig, spec: CompiledSpec, obs_space: Any, collector: Collector) -> None:
+    """The env must give what the spec reads: a flat observation vector, long enough, and the objects."""
+    if len(obs_space.shape or ()) != 1:
+        raise ConfigError(
+            f"env_id: {cfg.env_id}'s observations are {obs_space}, not a vector: specs read obs[i] and the "
+            "networks take a flat Box; register the env wrapped in gymnasium.wrappers.FlattenObservation "
+            "(one-hot for Discrete, flat for Dict and Tuple) and train on that id"
+        )
+    obs_dim = int(obs_space.shape[0])
+    if spec.spec.obs_size > obs_dim:
+        raise ConfigError(
+            f"spec: {cfg.spec} reads obs[{spec.spec.obs_size - 1}] but {cfg.env_id} has {obs_dim}"
+        )
+    try:
+        spec.evaluate(collector.raw, stack_objects(spec, [collector.reset_objects]))
+    except InputError as err:
+        raise ConfigError(f"spec: {cfg.spec} does not fit {cfg.env_id}: {err}") from None
 
 
 def train(
@@ -210,27 +178,22 @@ def train(
     progress: bool = False,
     tensorboard: bool = False,
     progress_every: int | None = None,
+    callbacks: list[Callback] | None = None,
 ) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.env_id``; ``stop_after`` stops (with a checkpoint) after that many
-    updates in total, as an interruption would (for tests). ``progress`` shows the progress on stderr (a
-    bar on a terminal, else a line every ``progress_every`` updates);
-    ``tensorboard`` also logs every update's statistics and the episodes to ``out/tensorboard`` (it needs
-    the tensorboard package: without it a :class:`ConfigError` says so before training starts)."""
-    out = Path(cfg.out)
-    writer_cls = _tensorboard_writer_class() if tensorboard else None
-    ckpt_path = out / CHECKPOINT
-    if resume:
-        if not ckpt_path.exists() or not (out / "config.json").exists():
-            raise ConfigError(f"out: {out} holds no checkpoint to resume from")
-        saved_meta = json.loads((out / "config.json").read_text(encoding="utf-8"))
-        cfg = _check_resume(cfg, saved_meta["config"])
-        source = str(saved_meta.get("cost_source", "env"))  # runs from before the cost setting: the env's
-    else:
-        cfg = resolve(cfg)
-        if cfg.spec is not None:
-            cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
-        if (out / "metrics.csv").exists() or ckpt_path.exists():
-            raise ConfigError(f"out: {out} already holds a run; pass --resume or choose another directory")
+    updates in total, as an interruption would (for tests). The run's logs and checkpoints are callbacks
+    (s3formal.rl.callbacks): the CSV and JSONL logs, ``progress`` (a bar on a terminal, else a line every
+    ``progress_every`` updates on stderr), ``tensorboard`` (``out/tensorboard``; without the tensorboard
+    package a :class:`ConfigError` says so before training starts), the checkpoints, then ``callbacks``."""
+    run_dir = RunDir(cfg.out)
+    logs: list[Callback] = [CsvLog(), JsonlLog()]
+    if tensorboard:
+        logs.append(TensorBoardLog())
+    if progress:
+        logs.append(ProgressLog(progress_every))
+    cfg, source = _resolve_run(cfg, run_dir, resume)
+    checkpointer = Checkpointer(cfg.checkpoint_every)
+    hooks = [*logs, checkpointer, *(callbacks or [])]
     spec = _load_compiled_spec(cfg.spec)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -238,146 +201,98 @@ def train(
     np.random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     envs = make_vec_env(cfg.env_id, cfg.num_envs, cfg.env_kwargs)
-    if not resume:
-        try:
-            source = cost_source(cfg, env_reports_cost(cfg.env_id, cfg.env_kwargs, cfg.seed))
-        except ConfigError:
-            envs.close()
-            raise
-    spec_cost = SpecCost(source, cfg.constraint_scale)
-    obs_space, act_space = envs.single_observation_space, envs.single_action_space
-    obs_dim = int(obs_space.shape[0]) if obs_space.shape else 0
-    if len(obs_space.shape or ()) != 1:
-        envs.close()
-        raise ConfigError(
-            f"env_id: {cfg.env_id}'s observations are {obs_space}, not a vector: specs read obs[i] and the "
-            "networks take a flat Box; register the env wrapped in gymnasium.wrappers.FlattenObservation "
-            "(one-hot for Discrete, flat for Dict and Tuple) and train on that id"
-        )
-    if spec.spec.obs_size > obs_dim:
-        raise ConfigError(
-            f"spec: {cfg.spec} reads obs[{spec.spec.obs_size - 1}] but {cfg.env_id} has {obs_dim}"
-        )
-    norm = RunningNorm(obs_dim, enabled=cfg.norm_obs)
-    collector = Collector(envs, cfg.seed, norm)
-    try:  # the spec must read what the env gives: its observation and info["objects"]
-        spec.evaluate(collector.raw, stack_objects(spec, [collector.reset_objects]))
-    except InputError as err:
-        envs.close()
-        raise ConfigError(f"spec: {cfg.spec} does not fit {cfg.env_id}: {err}") from None
-    algo = build_algorithm(cfg, obs_space, act_space, spec)
     try:
+        if source is None:
+            source = cost_source(cfg, env_reports_cost(cfg.env_id, cfg.env_kwargs, cfg.seed))
+        obs_space, act_space = envs.single_observation_space, envs.single_action_space
+        norm = RunningNorm(int(obs_space.shape[0]) if obs_space.shape else 0, enabled=cfg.norm_obs)
+        collector = Collector(envs, cfg.seed, norm)
+        _check_fit(cfg, spec, obs_space, collector)
+        algo = build_algorithm(cfg, obs_space, act_space, spec)
         algo.attach_filter(list(envs.envs), norm)
     except ConfigError:
         envs.close()
         raise
     tracker = EpisodeTracker(cfg.num_envs)
-    start, global_step, rows_written, updates_written = 0, 0, 0, 0
-    out.mkdir(parents=True, exist_ok=True)
+    assert cfg.num_steps is not None and cfg.lr is not None
+    run = Progress(run_dir, cfg.num_updates, cfg.batch_size)
+    run.state = lambda: {
+        "config": cfg.to_dict(),
+        "algorithm": algo.state_dict(),
+        "norm": norm.state_dict(),
+        "collector": collector.state_dict(),
+        "tracker": tracker.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+    }
     if resume:
-        state = torch.load(ckpt_path, weights_only=True)
+        state = run_dir.load_checkpoint()
         algo.load_state_dict(state["algorithm"])
         norm.load_state_dict(state["norm"])
         collector.load_state_dict(state["collector"])
         tracker.load_state_dict(state["tracker"])
         torch.set_rng_state(state["torch_rng"])
-        start, global_step = int(state["update"]), int(state["global_step"])
-        rows_written, updates_written = int(state["metric_rows"]), int(state["update_rows"])
-        _truncate_lines(out / "metrics.csv", rows_written + 1)
-        _truncate_lines(out / "updates.jsonl", updates_written)
+        run.update, run.global_step = int(state["update"]), int(state["global_step"])
+        run.metric_rows, run.update_rows = int(state["metric_rows"]), int(state["update_rows"])
+        run_dir.cut_back(run.metric_rows, run.update_rows)
     else:
         meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
-        meta.update(env_seeds=collector.seeds, torch_seed=cfg.seed)
-        (out / "config.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-        with open(out / "metrics.csv", "w", newline="", encoding="utf-8") as f:
-            csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)
-
-    def checkpoint(update: int) -> None:
-        _save_atomic(
-            {
-                "update": update,
-                "global_step": global_step,
-                "config": cfg.to_dict(),
-                "algorithm": algo.state_dict(),
-                "norm": norm.state_dict(),
-                "collector": collector.state_dict(),
-                "tracker": tracker.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "metric_rows": rows_written,
-                "update_rows": updates_written,
-            },
-            ckpt_path,
-        )
-
-    episodes: list[tuple[int, float, float, int, float]] = []
-    assert cfg.num_steps is not None and cfg.lr is not None
-    total = cfg.num_updates
-    update = start
-    bar = _Progress(total, start, cfg.batch_size, progress_every) if progress and start < total else None
-    writer = writer_cls(str(out / "tensorboard")) if writer_cls is not None else None
+        run_dir.start({**meta, "env_seeds": collector.seeds, "torch_seed": cfg.seed})
+    start = run.update
+    spec_cost = SpecCost(source, cfg.constraint_scale)
+    episodes: list[Row] = []
     try:
-        for update in range(start, total):
-            if stop_after is not None and update >= stop_after:
-                break
+        for h in hooks:
+            h.on_start(run)
+        while run.update < run.total and (stop_after is None or run.update < stop_after):
             if cfg.anneal_lr:
-                algo.scale_lr(1.0 - update / total)
-            buf = collector.collect(algo.act, algo.to_env, cfg.num_steps)
-            buf.layouts = stack_objects(spec, buf.objects)
-            next_obs = buf.next_raw_obs.reshape(-1, obs_dim)
-            buf.next_holds = spec.holds(next_obs, buf.layouts).reshape(cfg.num_steps, cfg.num_envs)
-            spec_cost.apply(buf, spec, next_obs)
-            stats = algo.process_rollout(buf)
-            algo.compute_advantages(buf)
-            rows = tracker.update(buf, global_step)
-            global_step += cfg.batch_size
-            mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
-            stats.update(algo.update(buf, mean_cost))
-            stats.update(algo.filter_stats.pop())
+                algo.scale_lr(1.0 - run.update / run.total)
+            rows, stats = _one_update(cfg, spec, algo, collector, tracker, spec_cost, run.global_step)
             rows = blank_missing(rows, source == "none", cfg.spec is None)
             episodes.extend(rows)
-            with open(out / "metrics.csv", "a", newline="", encoding="utf-8") as f:
-                csv.writer(f, lineterminator="\n").writerows(rows)
-            rows_written += len(rows)
-            record = {"update": update + 1, "step": global_step, **{k: _finite(v) for k, v in stats.items()}}
-            with open(out / "updates.jsonl", "a", encoding="utf-8") as f:
-                f.write(json.dumps(record) + "\n")
-            updates_written += 1
-            if bar is not None:
-                bar.advance(update + 1, rows)
-            if writer is not None:
-                for k, v in stats.items():
-                    if math.isfinite(v):
-                        writer.add_scalar(k, v, global_step)
-                for row in rows:
-                    writer.add_scalar("episode/return", row[1], row[0])
-                    writer.add_scalar("episode/cost", row[2], row[0])
-                    writer.add_scalar("episode/satisfaction_rate", row[4], row[0])
-            if (update + 1) % cfg.checkpoint_every == 0 or update + 1 == total:
-                checkpoint(update + 1)
-        else:
-            update = max(total, start)  # a resumed run that already has its steps trains no further
-        if stop_after is not None and update < total:
-            checkpoint(update)
+            run.update += 1
+            run.global_step += cfg.batch_size
+            for h in hooks:
+                h.on_update(run, stats, rows)
+        if stop_after is not None and run.update < run.total and checkpointer.saved_at != run.update:
+            checkpointer.save(run)
     finally:
         envs.close()
-        if bar is not None:
-            bar.close()
-        if writer is not None:
-            writer.close()
-    return TrainResult(out, update, global_step, episodes, algo, source, start, total)
+        for h in hooks:
+            h.on_end(run)
+    return TrainResult(run_dir.path, run.update, run.global_step, episodes, algo, source, start, run.total)
 
 
-def _finite(v: float) -> float | None:
-    return float(v) if math.isfinite(v) else None
+def _one_update(
+    cfg: TrainConfig,
+    spec: CompiledSpec,
+    algo: Algorithm,
+    collector: Collector,
+    tracker: EpisodeTracker,
+    spec_cost: SpecCost,
+    step0: int,
+) -> tuple[list[Row], dict[str, float]]:
+    """One rollout and the method's update on it: the episodes that ended, and the update's statistics."""
+    assert cfg.num_steps is not None
+    buf = collector.collect(algo.act, algo.to_env, cfg.num_steps)
+    buf.layouts = stack_objects(spec, buf.objects)
+    next_obs = buf.next_raw_obs.reshape(-1, buf.raw_obs.shape[-1])
+    buf.next_holds = spec.holds(next_obs, buf.layouts).reshape(cfg.num_steps, cfg.num_envs)
+    spec_cost.apply(buf, spec, next_obs)
+    stats = algo.process_rollout(buf)
+    algo.compute_advantages(buf)
+    rows = tracker.update(buf, step0)
+    mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
+    stats.update(algo.update(buf, mean_cost))
+    stats.update(algo.filter_stats.pop())
+    return rows, stats
 
 
 def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     """The algorithm (networks) and observation normaliser of a run's last checkpoint."""
-    out = Path(out)
-    path = out / CHECKPOINT
-    if not path.exists():
-        raise S3FormalError(f"{out} holds no checkpoint")
-    state = torch.load(path, weights_only=True)
+    run_dir = RunDir(out)
+    if not run_dir.checkpoint.exists():
+        raise S3FormalError(f"{run_dir.path} holds no checkpoint")
+    state = run_dir.load_checkpoint()
     cfg = resolve(TrainConfig.from_dict(state["config"]))
     import gymnasium as gym
 

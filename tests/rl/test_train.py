@@ -287,3 +287,40 @@ def test_pid_multiplier_runs_and_resumes(method: str, tmp_path: Path) -> None:
         for x in (full.out / "updates.jsonl").read_text().splitlines()
     ]
     assert lams[-1] > 0.0  # the cost (about 1/3 of the steps) is far over the limit of 1
+
+
+def test_callbacks_see_every_update_and_the_run_directory_has_one_reader(tmp_path: Path) -> None:
+    """A callback passed to ``train`` is called once at the start, after every update (with the loop's
+    counts and the update's episodes) and once at the end, after the built-in logs and the checkpoint; the
+    run directory's files are what RunDir reads back."""
+    from s3formal.rl.callbacks import Callback, Progress
+    from s3formal.rl.rundir import RunDir
+
+    seen: list[tuple[str, int, int, int]] = []
+
+    class Spy(Callback):
+        def on_start(self, run: Progress) -> None:
+            seen.append(("start", run.update, run.global_step, run.metric_rows))
+
+        def on_update(self, run: Progress, stats: dict[str, float], rows: list) -> None:  # type: ignore[type-arg]
+            assert "loss/policy" in stats and run.update_rows == run.update  # JSONL written before us
+            assert RunDir(run.run_dir.path).checkpoint.exists() == (run.update >= 2)  # checkpoint_every 2
+            seen.append(("update", run.update, run.global_step, len(rows)))
+
+        def on_end(self, run: Progress) -> None:
+            seen.append(("end", run.update, run.global_step, run.metric_rows))
+
+    cfg = tiny(CARTPOLE, "ppo", tmp_path / "run", total_steps=300, checkpoint_every=2)
+    r = train(cfg, callbacks=[Spy()])
+    assert [s[:3] for s in seen] == [
+        ("start", 0, 0),
+        ("update", 1, 100),
+        ("update", 2, 200),
+        ("update", 3, 300),
+        ("end", 3, 300),
+    ]
+    assert sum(s[3] for s in seen if s[0] == "update") == len(r.episodes) == seen[-1][3]
+    rd = RunDir(r.out)
+    assert rd.meta()["config"]["method"] == "ppo" and rd.cost_source() == r.cost_source
+    assert rd.load_checkpoint()["update"] == 3 and rd.can_resume()
+    assert len(rd.metrics.read_text().splitlines()) == 1 + len(r.episodes)

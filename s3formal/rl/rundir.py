@@ -1,0 +1,89 @@
+"""A run directory's files, read and written in one place (no torch import until a checkpoint is touched).
+
+* ``config.json``: ``config`` (the resolved configuration, every default filled in), ``cost_source``, the
+  envs' and torch's seeds;
+* ``metrics.csv``: one row per finished episode (:data:`METRIC_FIELDS`);
+* ``updates.jsonl``: one JSON object per update;
+* ``checkpoint.pt``: written atomically, read with ``torch.load(..., weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from s3formal.errors import ConfigError
+
+__all__ = ["CHECKPOINT", "METRIC_FIELDS", "RunDir"]
+
+METRIC_FIELDS = ("step", "episode_return", "episode_cost", "episode_length", "satisfaction_rate")
+CHECKPOINT = "checkpoint.pt"
+
+
+class RunDir:
+    """The files of one run directory, read and written only here."""
+
+    def __init__(self, out: str | os.PathLike[str]) -> None:
+        self.path = Path(out)
+        self.config_json = self.path / "config.json"
+        self.metrics = self.path / "metrics.csv"
+        self.updates = self.path / "updates.jsonl"
+        self.checkpoint = self.path / CHECKPOINT
+
+    def has_run(self) -> bool:
+        return self.metrics.exists() or self.checkpoint.exists()
+
+    def can_resume(self) -> bool:
+        return self.checkpoint.exists() and self.config_json.exists()
+
+    def meta(self) -> dict[str, Any]:
+        """``config.json``: ``config`` (the resolved fields), ``cost_source``, the env and torch seeds."""
+        if not self.config_json.is_file():
+            raise ConfigError(f"out: {self.path} holds no run (no config.json)")
+        meta: dict[str, Any] = json.loads(self.config_json.read_text(encoding="utf-8"))
+        return meta
+
+    def cost_source(self) -> str:
+        return str(self.meta().get("cost_source", "env"))  # runs from before the cost setting: the env's
+
+    def start(self, meta: dict[str, Any]) -> None:
+        """A new run: ``config.json`` and the CSV header."""
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.config_json.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        with open(self.metrics, "w", newline="", encoding="utf-8") as f:
+            csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)
+
+    def cut_back(self, metric_rows: int, update_rows: int) -> None:
+        """Keep what the logs held at the checkpoint (a crash may have written more after it)."""
+        _truncate_lines(self.metrics, metric_rows + 1)
+        _truncate_lines(self.updates, update_rows)
+
+    def load_checkpoint(self) -> dict[str, Any]:
+        import torch
+
+        state: dict[str, Any] = torch.load(self.checkpoint, weights_only=True)
+        return state
+
+    def save_checkpoint(self, state: dict[str, Any]) -> None:
+        """Atomically: ``torch.save`` to a temporary file in the same directory, then ``os.replace``."""
+        import torch
+
+        fd, tmp = tempfile.mkstemp(prefix=CHECKPOINT + ".", suffix=".tmp", dir=self.path)
+        os.close(fd)
+        try:
+            torch.save(state, tmp)
+            os.replace(tmp, self.checkpoint)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+
+def _truncate_lines(path: Path, keep: int) -> None:
+    if not path.exists():
+        return
+    lines = path.read_bytes().splitlines(keepends=True)
+    path.write_bytes(b"".join(lines[:keep]))
