@@ -62,6 +62,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 OBJECTIVES = ("adaptive", "fixed")
+# s3formal.distance.reward.MODES, named here so that validating a configuration imports no torch
+CONSTRAINT_REWARDS = ("graded", "binary", "margin")
 
 
 @dataclass
@@ -292,9 +294,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
     if out.lookahead not in ("off", "model", "exact", "project"):
-        raise ConfigError(
-            f"lookahead: must be 'off', 'model', 'exact' or 'project', got {out.lookahead!r}"
-        )
+        raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {out.lookahead!r}")
     if out.lookahead in ("model", "project") and out.method != "system3":
         raise ConfigError(
             f"lookahead: {out.lookahead!r} uses System III's forward model (method = system3); "
@@ -314,7 +314,8 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"device: training runs on the CPU only, got {out.device!r}: the policies are small MLPs stepped "
             "one env step at a time, and the constraint reward's distance solver is CPU-only (numpy, cvxpy)"
         )
-    from s3formal.rl.constraint import reward_config
-
-    reward_config(out.constraint_reward, out.constraint_scale)  # mode and scale are checked here
+    if out.constraint_reward not in CONSTRAINT_REWARDS:  # constraint_scale: a positive number, above
+        raise ConfigError(
+            f"constraint_reward: expected one of {', '.join(CONSTRAINT_REWARDS)}, got {out.constraint_reward!r}"
+        )
     return out

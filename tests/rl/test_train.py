@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import CARTPOLE, GRID, METHODS, tiny
+from conftest import CARTPOLE, GRID, METHODS, ROOT, tiny
 
 from s3formal.errors import ConfigError
 from s3formal.rl.config import TrainConfig
@@ -324,3 +324,26 @@ def test_callbacks_see_every_update_and_the_run_directory_has_one_reader(tmp_pat
     assert rd.meta()["config"]["method"] == "ppo" and rd.cost_source() == r.cost_source
     assert rd.load_checkpoint()["update"] == 3 and rd.can_resume()
     assert len(rd.metrics.read_text().splitlines()) == 1 + len(r.episodes)
+
+
+def test_validating_configurations_imports_no_torch() -> None:
+    """Resolving every trial of the shipped sweeps (what validating an experiment TOML does) needs no torch;
+    the constraint reward modes named by the configuration are the reward's own."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from s3formal.experiments.config import load_experiment\n"
+        "from s3formal.rl.config import TrainConfig, resolve\n"
+        "for name in ('main_table', 'system3', 'system3_ablation'):\n"
+        "    c = load_experiment(f'experiments/{name}.toml')\n"
+        "    [resolve(TrainConfig.from_dict(t.config)) for t in c.trials('smoke')]\n"
+        "assert 'torch' not in sys.modules, 'torch imported'\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    from s3formal.distance.reward import MODES
+    from s3formal.rl.config import CONSTRAINT_REWARDS
+
+    assert CONSTRAINT_REWARDS == MODES
