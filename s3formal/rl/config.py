@@ -316,6 +316,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         )
     if out.constraint_reward not in CONSTRAINT_REWARDS:  # constraint_scale: a positive number, above
         raise ConfigError(
-            f"constraint_reward: expected one of {', '.join(CONSTRAINT_REWARDS)}, got {out.constraint_reward!r}"
+            f"constraint_reward: expected one of {', '.join(CONSTRAINT_REWARDS)}, "
+            f"got {out.constraint_reward!r}"
         )
     return out
