@@ -1,7 +1,9 @@
 """Learning, not just running: System III reaches the slippery grid's target while keeping the constraint,
 where PPO (blind to the spec) walks through the unsafe river (slow; run with ``pytest -m slow tests/rl``).
 
-System III uses the graded reward in the penalty form (``constraint_shift = 1``) and a look-ahead filter:
+System III uses the paper preset's fixed objective with the graded reward in the penalty form
+(``constraint_shift = 1``; the numbers below were measured before the recommended adaptive preset existed)
+and a look-ahead filter:
 ``lookahead = "exact"`` scores every action on the grid's known transition probabilities (the shield),
 ``"model"`` on the learned model's prediction. Observed on this 5 x 5 layout, 40 960 steps, seeds 0-5
 (success rate / satisfaction / cost per episode), at the commit of this test:
@@ -55,7 +57,15 @@ def test_system3_reaches_the_target_and_keeps_the_constraint(tmp_path: Path) -> 
         for lookahead, runs in (("exact", shield), ("model", model)):
             out = tmp_path / f"s3_{lookahead}_{seed}"
             runs.append(
-                _grid_run("system3", 40_960, out, constraint_shift=1.0, lookahead=lookahead, seed=seed)
+                _grid_run(
+                    "system3",
+                    40_960,
+                    out,
+                    preset="paper",
+                    constraint_shift=1.0,
+                    lookahead=lookahead,
+                    seed=seed,
+                )
             )
     for r in shield:  # the known model: every seed reaches the target and almost never slips in
         assert r["success_rate"] >= 0.9 and r["satisfaction"] >= 0.98 and r["mean_cost"] <= 0.3, r

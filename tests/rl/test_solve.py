@@ -44,5 +44,7 @@ def test_ppo_solves_cartpole(tmp_path: Path) -> None:
 def test_system3_solves_cartpole(tmp_path: Path) -> None:
     """System III (graded constraint reward, the default) on PPO learns CartPole as well (seed 0: mean
     return of the last 20 episodes 215 when this test was written; PPO alone: 310)."""
-    returns = _last_returns(_cartpole("system3", tmp_path / "run"))
+    cfg = _cartpole("system3", tmp_path / "run")
+    cfg.preset = "paper"  # what this test measured; the recommended preset is not yet measured at this budget
+    returns = _last_returns(cfg)
     assert np.mean(returns) >= 195.0, returns
