@@ -328,17 +328,23 @@ def unpropagated_reads(c: Constraint, spec: Spec) -> tuple[tuple[str, ...], tupl
         else:
             used.setdefault(name, set()).add(comp)  # type: ignore[union-attr]
 
-    def walk_e(e: ir.Expr) -> None:
+    def walk_e(e: ir.Expr, partial: bool = False) -> None:
+        """``partial``: under an index of a compound vector expression, which reads one component of
+        each value below it (so no value below counts as read in full: each keeps its explicit check)."""
         if isinstance(e, ir.Pow) and e.exp == 0:
             return
         ref, comp = (e.base, e.index) if isinstance(e, ir.Index) else (e, None)
         if isinstance(ref, ir.StateRef | ir.ObjectRef | ir.VarRef):
             # a variable's own set being empty is harmless: then it has no elements to be NaN
             if not guarded(ref.name if isinstance(ref, ir.VarRef) else None):
-                note(_ref_key(ref), comp)
+                if partial:
+                    used.setdefault(_ref_key(ref), set())
+                else:
+                    note(_ref_key(ref), comp)
             return
+        below = partial or isinstance(e, ir.Index)
         for child in ir.children(e):
-            walk_e(child)
+            walk_e(child, below)
 
     def walk_f(f: ir.Formula) -> None:
         if isinstance(f, ir.Compare):
