@@ -86,9 +86,14 @@ class AtomShape:
     bound: ir.Expr | None = None
     p: float = 2.0
 
+    @property
+    def strict(self) -> bool:
+        """A strict comparison: its set is open, and may be empty where its closure is not."""
+        return self.atom.ops[0] in ("<", ">")
+
 
 def _sides(a: ir.Compare) -> tuple[ir.Expr, ir.Expr]:
-    """(lo, hi) with the atom meaning ``lo <= hi`` (strictness does not change a distance)."""
+    """(lo, hi) with the atom meaning ``lo <= hi`` (or ``lo < hi``: see :attr:`AtomShape.strict`)."""
     lhs, rhs = a.args
     return (lhs, rhs) if a.ops[0] in ("<", "<=") else (rhs, lhs)
 
@@ -159,19 +164,21 @@ class Geom:
     off: torch.Tensor | None = None
     bound: torch.Tensor | None = None
     p: float = 2.0
+    strict: bool = False
 
     def take(self, rows: torch.Tensor) -> Geom:
         def pick(t: torch.Tensor | None) -> torch.Tensor | None:
             return None if t is None else t[rows]
 
         w, c, idx, off, bound = (pick(x) for x in (self.w, self.c, self.idx, self.off, self.bound))
-        return Geom(self.kind, w, c, idx, off, bound, self.p)
+        return Geom(self.kind, w, c, idx, off, bound, self.p, self.strict)
 
     def project(self, s: torch.Tensor) -> Projection:
+        """The nearest point of the atom's closure (for a strict atom whose set is empty: none)."""
         if self.kind == "halfspace":
-            return project_halfspace(s, self.w, self.c)  # type: ignore[arg-type]
+            return project_halfspace(s, self.w, self.c, self.strict)  # type: ignore[arg-type]
         if self.kind == "ball":
-            return project_ball(s, self.idx, self.off, self.bound, self.p)  # type: ignore[arg-type]
+            return project_ball(s, self.idx, self.off, self.bound, self.p, self.strict)  # type: ignore[arg-type]
         return project_outside(s, self.idx, self.off, self.bound, self.p)  # type: ignore[arg-type]
 
 
@@ -198,24 +205,25 @@ class Projection:
     point: torch.Tensor
 
 
-def project_halfspace(s: torch.Tensor, w: torch.Tensor, c: torch.Tensor) -> Projection:
-    """Onto ``w . s + c <= 0``; ``s`` (B, n), ``w`` (B, n), ``c`` (B,)."""
+def project_halfspace(s: torch.Tensor, w: torch.Tensor, c: torch.Tensor, strict: bool = False) -> Projection:
+    """Onto ``w . s + c <= 0`` (``< 0`` when ``strict``); ``s`` (B, n), ``w`` (B, n), ``c`` (B,)."""
     viol = (w * s).sum(-1) + c
     wn = torch.linalg.vector_norm(w, dim=-1)
     flat = wn == 0
     step = torch.where(flat, 0.0, viol.clamp(min=0) / torch.where(flat, 1.0, wn) ** 2)
     point = s - step.unsqueeze(-1) * w
+    empty = flat & ((c >= 0) if strict else (c > 0))
     dist = torch.where(
-        flat, torch.where(c <= 0, 0.0, math.inf), viol.clamp(min=0) / torch.where(flat, 1.0, wn)
+        flat, torch.where(empty, math.inf, 0.0), viol.clamp(min=0) / torch.where(flat, 1.0, wn)
     )
-    point = torch.where((flat & (c > 0)).unsqueeze(-1), math.nan, point)
+    point = torch.where(empty.unsqueeze(-1), math.nan, point)
     return Projection(dist, point)
 
 
 def project_ball(
-    s: torch.Tensor, idx: torch.Tensor, off: torch.Tensor, t: torch.Tensor, p: float
+    s: torch.Tensor, idx: torch.Tensor, off: torch.Tensor, t: torch.Tensor, p: float, strict: bool = False
 ) -> Projection:
-    """Onto ``||s[idx] + off||_p <= t`` (p = 2 or inf)."""
+    """Onto ``||s[idx] + off||_p <= t`` (p = 2 or inf; ``< t`` when ``strict``: empty for ``t <= 0``)."""
     y = torch.gather(s, 1, idx) + off
     if p == 2.0:
         r = torch.linalg.vector_norm(y, dim=-1)
@@ -225,7 +233,7 @@ def project_ball(
         y2 = torch.maximum(torch.minimum(y, t.unsqueeze(-1)), -t.unsqueeze(-1))
     point = s.scatter(1, idx, y2 - off)
     dist = torch.linalg.vector_norm(y2 - y, dim=-1)
-    empty = t < 0
+    empty = (t <= 0) if strict else (t < 0)
     return Projection(torch.where(empty, math.inf, dist), torch.where(empty.unsqueeze(-1), math.nan, point))
 
 

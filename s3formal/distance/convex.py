@@ -110,6 +110,10 @@ class ConvexDisjunct:
         if isinstance(e, ir.Neg):
             return -go(e.arg)
         if isinstance(e, ir.Pow):
+            if e.exp % 2 == 1 and e.exp > 1:
+                # cvxpy's power(x, 3) is x^3 only for x >= 0 (it adds that domain): an odd power keeps
+                # its sign, so it is not translated
+                raise NotConvex("an odd power")
             return cp.power(go(e.base), e.exp)
         if isinstance(e, ir.BinOp):
             lhs, rhs = go(e.lhs), go(e.rhs)
