@@ -14,6 +14,7 @@ DPP for parameters) decide whether a disjunct is convex; :class:`NotConvex` othe
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -24,6 +25,14 @@ from s3formal.errors import SolverError
 from s3formal.lang import ir
 
 SOLVERS = ("CLARABEL", "SCS")
+OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
+    # tight tolerances first (distances are promised to 1e-9), then the solver's defaults
+    "CLARABEL": (
+        {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10, "max_iter": 400},
+        {},
+    ),
+    "SCS": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000}, {}),
+}
 
 
 class NotConvex(Exception):
@@ -200,17 +209,20 @@ class ConvexDisjunct:
         for solver in SOLVERS:
             if solver not in cp.installed_solvers():
                 continue
-            try:
-                prob.problem.solve(solver=solver)
-            except cp.error.SolverError as err:
-                last = f"{solver}: {err}"
-                continue
-            status = prob.problem.status
-            if status == cp.OPTIMAL:
-                return "optimal"
-            if status == cp.INFEASIBLE:
-                return "infeasible"
-            last = f"{solver}: status {status}"
+            for options in OPTIONS.get(solver, ({},)):
+                try:
+                    with warnings.catch_warnings():  # an inaccurate solution is judged by its status
+                        warnings.simplefilter("ignore", UserWarning)
+                        prob.problem.solve(solver=solver, **options)
+                except cp.error.SolverError as err:
+                    last = f"{solver}: {err}"
+                    continue
+                status = prob.problem.status
+                if status == cp.OPTIMAL:
+                    return "optimal"
+                if status == cp.INFEASIBLE:
+                    return "infeasible"
+                last = f"{solver}: status {status}"
         raise SolverError(f"no solver could compute the distance ({last})")
 
 

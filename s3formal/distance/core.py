@@ -172,7 +172,12 @@ class DistanceEvaluator:
             return torch.full((n,), math.inf, dtype=self.dtype), torch.zeros(n, dtype=torch.bool)
         ubs, lbs = [], []
         for plan in gp.disjuncts:
-            ub, lb = self._stages.bounds(plan, t, b, s, [geoms[i] for i in plan.which])
+            mine = [geoms[i] for i in plan.which]
+            closed = fast_disjunct(s, t.lo, t.hi, mine)
+            if closed is not None:
+                ub, lb = closed[0], torch.where(closed[1], closed[0], 0.0)
+            else:
+                ub, lb = self._stages.bounds(plan, t, b, s, mine)
             ubs.append(ub)
             lbs.append(lb)
         ub_all = torch.stack(ubs).amin(0)

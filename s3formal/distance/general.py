@@ -294,7 +294,9 @@ class Stages:
         best = torch.full((b.size,), math.inf, dtype=self.dtype)
         point = torch.full_like(s, math.nan)
         lo, hi = t.box(self.dtype)
-        if t.strict:  # a point on a strict boundary does not count; the set may be just beyond it
+        # a point on a boundary may miss the set by rounding (or, for a strict atom, by its very
+        # boundary): each candidate is also tried a little further on
+        if cands:
             cands = cands + [nudged(s, torch.where(torch.isnan(c), s, c)) for c in cands]
         per_call = max(1, VERIFY_ROWS // max(b.size, 1))
         for start in range(0, len(cands), per_call):

@@ -16,8 +16,8 @@ from s3formal.eval.compiler import Fn, FormulaCompiler
 from s3formal.lang import ir
 from s3formal.lang.nnf import nnf
 
-VERIFY_TOL = 1e-9
-NUDGE = 1e-10
+VERIFY_TOL = 1e-12
+NUDGE = 2e-11
 
 
 class _TolerantCompiler(FormulaCompiler):
