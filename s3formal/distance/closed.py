@@ -91,10 +91,19 @@ def project_slab_box(
     up = (g0 > b) & ~empty
     down = (g0 < a) & ~empty
     x = x0
-    if bool(up.any()):
-        x = torch.where(up.unsqueeze(-1), _halfspace_box(s, w, b, lo, hi), x)
-    if bool(down.any()):
-        x = torch.where(down.unsqueeze(-1), _halfspace_box(s, -w, -a, lo, hi), x)
+    gs = (s * w).sum(-1)
+    wn2 = (w * w).sum(-1)
+    for side, target, sign in ((up, b, 1.0), (down, a, -1.0)):
+        if not bool(side.any()):
+            continue
+        # the halfspace's own nearest point, where it lies in the box; else the breakpoint search
+        plain = s - ((gs - target) / torch.where(wn2 > 0, wn2, 1.0)).unsqueeze(-1) * w
+        fits = ((plain >= lo) & (plain <= hi)).all(-1) & side
+        x = torch.where(fits.unsqueeze(-1), plain, x)
+        rest = (side & ~fits).nonzero().flatten()
+        if len(rest):
+            sw = sign * w[rest]
+            x = x.index_put((rest,), _halfspace_box(s[rest], sw, sign * target[rest], lo[rest], hi[rest]))
     d = torch.linalg.vector_norm(x - s, dim=-1)
     return torch.where(empty, math.inf, d), torch.where(empty.unsqueeze(-1), math.nan, x), empty
 
@@ -116,24 +125,44 @@ def project_ball_box(
     empty |= t < 0
     x = torch.maximum(torch.minimum(s, hi), lo)
     xs = torch.gather(x, 1, idx)
-    need = (torch.linalg.vector_norm(xs - centre, dim=-1) > t) & ~empty
+    r = torch.linalg.vector_norm(ys - centre, dim=-1)
+    radial = centre + (ys - centre) * (t / torch.where(r > 0, r, 1.0)).clamp(max=1).unsqueeze(-1)
+    fits = ((radial >= ls) & (radial <= hs)).all(-1)
+    x = torch.where(fits.unsqueeze(-1), x.scatter(1, idx, radial), x)  # the ball's own nearest point
+    need = ~fits & (torch.linalg.vector_norm(xs - centre, dim=-1) > t) & ~empty
     if bool(need.any()):
-        # nu = mu / (1 + mu) in [0, 1]: ||clip(s + nu (c - s)) - c|| decreases from > t to <= t
-        lo_nu = torch.zeros_like(t)
-        hi_nu = torch.ones_like(t)
-        for _ in range(BISECT_ROUNDS):
-            mid = (lo_nu + hi_nu) / 2
-            y = torch.maximum(torch.minimum(ys + mid.unsqueeze(-1) * (centre - ys), hs), ls)
-            inside = torch.linalg.vector_norm(y - centre, dim=-1) <= t
-            hi_nu = torch.where(inside, mid, hi_nu)
-            lo_nu = torch.where(inside, lo_nu, mid)
-        y = torch.maximum(torch.minimum(ys + hi_nu.unsqueeze(-1) * (centre - ys), hs), ls)
-        x = torch.where(need.unsqueeze(-1), x.scatter(1, idx, y), x)
+        rows = need.nonzero().flatten()
+        d_sub, x_sub, _ = _ball_bisect(s[rows], idx[rows], centre[rows], t[rows], lo[rows], hi[rows])
+        x = x.index_put((rows,), x_sub)
     d = torch.linalg.vector_norm(x - s, dim=-1)
     return torch.where(empty, math.inf, d), torch.where(empty.unsqueeze(-1), math.nan, x), empty
 
 
-def project_outside_box(
+def _ball_bisect(
+    s: torch.Tensor,
+    idx: torch.Tensor,
+    centre: torch.Tensor,
+    t: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, None]:
+    ys, ls, hs = (torch.gather(v, 1, idx) for v in (s, lo, hi))
+    x = torch.maximum(torch.minimum(s, hi), lo)
+    # nu = mu / (1 + mu) in [0, 1]: ||clip(s + nu (c - s)) - c|| decreases from > t to <= t
+    lo_nu = torch.zeros_like(t)
+    hi_nu = torch.ones_like(t)
+    for _ in range(BISECT_ROUNDS):
+        mid = (lo_nu + hi_nu) / 2
+        y = torch.maximum(torch.minimum(ys + mid.unsqueeze(-1) * (centre - ys), hs), ls)
+        inside = torch.linalg.vector_norm(y - centre, dim=-1) <= t
+        hi_nu = torch.where(inside, mid, hi_nu)
+        lo_nu = torch.where(inside, lo_nu, mid)
+    y = torch.maximum(torch.minimum(ys + hi_nu.unsqueeze(-1) * (centre - ys), hs), ls)
+    x = x.scatter(1, idx, y)
+    return torch.linalg.vector_norm(x - s, dim=-1), x, None
+
+
+def _outside_enumerate(
     s: torch.Tensor,
     idx: torch.Tensor,
     centre: torch.Tensor,
@@ -142,9 +171,7 @@ def project_outside_box(
     hi: torch.Tensor,
     strict: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(distance, point, empty, exact) for ``||x[idx] - centre||_2 >= t`` (``> t`` when strict) in the
-    box. ``exact`` is false only in the degenerate case of a state at the centre of a remaining sphere
-    whose axis points all leave the box (the value is then a verified upper bound)."""
+    """The face-pattern enumeration of :func:`project_outside_box`."""
     ys, ls, hs = (torch.gather(v, 1, idx) for v in (s, lo, hi))
     k = idx.shape[-1]
     far = torch.maximum((ls - centre).abs(), (hs - centre).abs())
@@ -188,7 +215,9 @@ def project_outside_box(
             # the state is at the centre of the remaining sphere: all its points are equally near, and
             # the box (connected) meets it exactly when r lies between the box's nearest and farthest
             # distances from the centre in the free coordinates
-            near = torch.linalg.vector_norm(torch.where(fixed, 0.0, torch.maximum(torch.minimum(centre, hs), ls) - centre), dim=-1)
+            near = torch.linalg.vector_norm(
+                torch.where(fixed, 0.0, torch.maximum(torch.minimum(centre, hs), ls) - centre), dim=-1
+            )
             far_f = torch.linalg.vector_norm(torch.where(fixed, 0.0, far), dim=-1)
             meets = degenerate & (near <= r) & (r <= far_f)
             lower = torch.sqrt(torch.where(fixed, (at - ys) ** 2, 0.0).sum(-1) + r * r + rest)
@@ -197,3 +226,34 @@ def project_outside_box(
     best = torch.where(empty, math.inf, best)
     x = torch.where((empty | torch.isinf(best)).unsqueeze(-1), math.nan, x)
     return best, x, empty, torch.ones_like(empty)
+
+
+def project_outside_box(
+    s: torch.Tensor,
+    idx: torch.Tensor,
+    centre: torch.Tensor,
+    t: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    strict: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(distance, point, empty, exact) for ``||x[idx] - centre||_2 >= t`` (``> t`` when strict) in the
+    box: the radial point where it lies in the box (the nearest point of the whole outside), else the
+    enumeration of face patterns. ``exact`` is always true (kept for the callers' uniform interface)."""
+    ys, ls, hs = (torch.gather(v, 1, idx) for v in (s, lo, hi))
+    u = ys - centre
+    r = torch.linalg.vector_norm(u, dim=-1)
+    radial = centre + u * (t / torch.where(r > 0, r, 1.0)).clamp(min=1).unsqueeze(-1)
+    fits = (r > 0) & ((radial >= ls) & (radial <= hs)).all(-1)
+    x = torch.maximum(torch.minimum(s, hi), lo).scatter(1, idx, radial)
+    d = torch.linalg.vector_norm(x - s, dim=-1)
+    empty = torch.zeros_like(fits)
+    rest = (~fits).nonzero().flatten()
+    if len(rest):
+        d2, x2, e2, _ = _outside_enumerate(
+            s[rest], idx[rest], centre[rest], t[rest], lo[rest], hi[rest], strict
+        )
+        d = d.index_put((rest,), d2)
+        x = x.index_put((rest,), x2)
+        empty = empty.index_put((rest,), e2)
+    return d, x, empty, torch.ones_like(fits)

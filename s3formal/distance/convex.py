@@ -28,7 +28,13 @@ SOLVERS = ("CLARABEL", "SCS")
 OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
     # tight tolerances first (distances are promised to 1e-9), then the solver's defaults
     "CLARABEL": (
-        {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "tol_ktratio": 1e-10, "max_iter": 400},
+        {
+            "tol_gap_abs": 1e-12,
+            "tol_gap_rel": 1e-12,
+            "tol_feas": 1e-12,
+            "tol_ktratio": 1e-10,
+            "max_iter": 400,
+        },
         {},
     ),
     "SCS": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000}, {}),

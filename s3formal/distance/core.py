@@ -31,7 +31,7 @@ from s3formal.distance import bnb
 from s3formal.distance.batching import rows_of, set_sizes
 from s3formal.distance.fast import fast_disjunct
 from s3formal.distance.general import Stages
-from s3formal.distance.plan import GroupPlan, Target
+from s3formal.distance.plan import GroupPlan, Target, expand_geoms
 from s3formal.eval.evaluator import CompiledSpec, spec_holds
 from s3formal.eval.inputs import Batch
 from s3formal.lang import ir
@@ -120,22 +120,20 @@ class DistanceEvaluator:
     # ------------------------------------------------------------------------------------------------
     def _distance(self, t: Target, b: Batch, holds: torch.Tensor, bad: torch.Tensor) -> Distances:
         n = b.size
-        dist = torch.zeros(n, dtype=self.dtype)
         exact = torch.ones(n, dtype=torch.bool)
-        dist[bad] = math.inf
-        todo = (~holds & ~bad).nonzero().flatten()
-        if len(todo) == 0:
-            return Distances(dist, exact)
         if not t.cols:  # the formula reads no state: no state satisfies it where it is false
-            dist[todo] = math.inf
-            return Distances(dist, exact)
+            return Distances(torch.where(holds & ~bad, 0.0, math.inf).to(self.dtype), exact)
         # an infinite coordinate is infinitely far from every (finite) satisfying state
-        far = ~torch.isfinite(b.obs[todo][:, t.cols]).all(-1)
-        dist[todo[far]] = math.inf
-        todo = todo[~far]
-        if len(todo) == 0:
-            return Distances(dist, exact)
+        far = bad | ~torch.isfinite(b.obs[:, t.cols]).all(-1)
+        todo_mask = ~holds & ~far
+        if not bool(todo_mask.any()):
+            return Distances(torch.where(far & ~holds, math.inf, 0.0).to(self.dtype), exact)
         sizes = set_sizes(self.spec, b)
+        if not sizes and bool(todo_mask.all()):  # every state: no sub-batch to gather
+            d, e = self._group(t, b, ())
+            return Distances(d, e)
+        dist = torch.where(far & ~holds, math.inf, 0.0).to(self.dtype)
+        todo = todo_mask.nonzero().flatten()
         if sizes:  # group the states by the sizes of their sets (the DNF depends on them)
             table = torch.stack(sizes, dim=-1)[todo]
             keys, which = torch.unique(table, dim=0, return_inverse=True)
@@ -157,15 +155,22 @@ class DistanceEvaluator:
         if gp.disjuncts is not None and len(gp.disjuncts) <= FAST_DISJUNCTS:
             if not gp.disjuncts:  # F is false for this layout
                 return torch.full((n,), math.inf, dtype=self.dtype), torch.ones(n, dtype=torch.bool)
+            if len(gp.disjuncts) == 1:
+                one = fast_disjunct(
+                    s, t.lo, t.hi, [geoms[i] for i in gp.disjuncts[0].which], gp.disjuncts[0].fast_cache
+                )
+                if one is not None:
+                    return one
             fast = []
             for plan in gp.disjuncts:
-                r = fast_disjunct(s, t.lo, t.hi, [geoms[i] for i in plan.which])
+                r = fast_disjunct(s, t.lo, t.hi, [geoms[i] for i in plan.which], plan.fast_cache)
                 if r is None:
                     break
                 fast.append(r)
             else:
                 d = torch.stack([x for x, _ in fast]).amin(0)
                 return d, torch.stack([e for _, e in fast]).all(0)
+        geoms = expand_geoms(geoms, n)
         if gp.polyhedral:
             return self._branch_and_bound(gp, t, s, geoms)
         if gp.disjuncts is None:  # too large to normalise: no bound beyond the trivial one

@@ -51,61 +51,88 @@ def coordinate(g: Geom) -> torch.Tensor | None:
 
 
 def merge(lo: torch.Tensor, hi: torch.Tensor, bounds: list[tuple[Geom, torch.Tensor]]) -> Box:
-    """The domain box (B, n) with coordinate-bound halfspaces (each with its coordinate per state)."""
+    """The domain box (1 or B, n) with coordinate-bound halfspaces (each with its coordinate per state)."""
     slo = torch.zeros_like(lo, dtype=torch.bool)
     shi = torch.zeros_like(hi, dtype=torch.bool)
     void = torch.zeros(lo.shape[0], dtype=torch.bool)
-    rows = torch.arange(lo.shape[0])
+    cols = torch.arange(lo.shape[-1])
     for g, j in bounds:
         assert g.w is not None and g.c is not None
         flat = j < 0
         if bool(flat.any()):
-            void |= flat & ((g.c >= 0) if g.strict else (g.c > 0))
-        jj = j.clamp(min=0)
-        wj = g.w[rows, jj]
-        safe = torch.where(flat, 1.0, wj)
-        value = -g.c / safe
-        upper = (wj > 0) & ~flat
-        lower = (wj < 0) & ~flat
-        for side, cur, flags, tighter in ((upper, hi, shi, torch.lt), (lower, lo, slo, torch.gt)):
-            if not bool(side.any()):
-                continue
-            old = cur[rows, jj]
-            new_tight = side & tighter(value, old)
-            same = side & (value == old)
-            cur[rows, jj] = torch.where(new_tight, value, old)
-            flags[rows, jj] = torch.where(new_tight, g.strict, flags[rows, jj] | (same & g.strict))
+            void = void | (flat & ((g.c >= 0) if g.strict else (g.c > 0)))
+        onehot = (cols == j.unsqueeze(-1)) & ~flat.unsqueeze(-1)  # (B, n)
+        wj = (g.w * onehot).sum(-1, keepdim=True)
+        value = -g.c.unsqueeze(-1) / torch.where(wj == 0, 1.0, wj)
+        upper, lower = onehot & (wj > 0), onehot & (wj < 0)
+        tight_hi, same_hi = upper & (value < hi), upper & (value == hi)
+        tight_lo, same_lo = lower & (value > lo), lower & (value == lo)
+        hi = torch.where(tight_hi, value, hi)
+        lo = torch.where(tight_lo, value, lo)
+        if g.strict:
+            shi = shi | tight_hi | same_hi
+            slo = slo | tight_lo | same_lo
+        else:
+            shi = shi & ~tight_hi
+            slo = slo & ~tight_lo
     return Box(lo, hi, slo, shi, void)
 
 
 def fast_disjunct(
-    s: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, geoms: list[Geom | None]
+    s: torch.Tensor,
+    lo: torch.Tensor,
+    hi: torch.Tensor,
+    geoms: list[Geom | None],
+    cache: dict[str, Box | None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """(distance, exact) of the disjunct with these atoms, or None when it is not a box cut by at most one
-    closed-form shape."""
+    closed-form shape. Geoms may have a batch of 1 (static atoms); with ``cache``, a box made of static
+    atoms only is merged once."""
     if any(g is None for g in geoms):
         return None
-    bounds: list[tuple[Geom, torch.Tensor]] = []
-    other: list[Geom] = []
-    for g in geoms:
-        assert g is not None
-        j = coordinate(g) if g.kind == "halfspace" else None
-        if j is not None:
-            bounds.append((g, j))
-        else:
-            other.append(g)
-    if len(other) > 1:
-        return None
     n = s.shape[0]
-    box = merge(lo.expand(n, -1).clone(), hi.expand(n, -1).clone(), bounds)
+    static = all(
+        g.c.shape[0] == 1 for g in geoms if g is not None and g.kind == "halfspace" and g.c is not None
+    )
+    box = cache.get("box") if cache is not None and static else None
+    other: list[Geom] = []
+    free_box = bool(torch.isinf(lo).all() and torch.isinf(hi).all())
+    bounds_used = True
+    if box is None or not static:
+        bounds: list[tuple[Geom, torch.Tensor]] = []
+        for g in geoms:
+            assert g is not None
+            j = coordinate(g) if g.kind == "halfspace" else None
+            if j is not None:
+                bounds.append((g, j))
+            else:
+                other.append(g)
+        if len(other) > 1:
+            return None
+        bounds_used = bool(bounds)
+        box = merge(lo.unsqueeze(0), hi.unsqueeze(0), bounds)
+        if static and not other and cache is not None:
+            cache["box"] = box
+    if other:
+        n_other = other[0].bound.shape[0] if other[0].bound is not None else other[0].c.shape[0]  # type: ignore[union-attr]
+        if n_other != n:
+            from s3formal.distance.plan import expand_geoms
+
+            other = [g for g in expand_geoms(list(other), n) if g is not None]
+        if box.lo.shape[0] != n:
+            box = Box(*(x.expand(n, -1) for x in (box.lo, box.hi, box.slo, box.shi)), box.void.expand(n))
     empty = box.empty
     exact = torch.ones(n, dtype=torch.bool)
     if not other:
         d, _ = project_box(s, box.lo, box.hi)
-        return torch.where(empty, math.inf, d), exact
+        return (torch.where(empty, math.inf, d) if bool(empty.any()) else d), exact
     if box.strict:
         return None  # an open box side with another shape: the general machinery decides emptiness
     g = other[0]
+    if not bounds_used and free_box:
+        # no box at all: the shape's own closed form (its strict emptiness included)
+        proj = g.project(s)
+        return proj.dist, exact
     if g.kind == "halfspace":
         assert g.w is not None and g.c is not None
         neg = torch.full_like(g.c, -math.inf)

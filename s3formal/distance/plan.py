@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import torch
 
@@ -120,8 +121,7 @@ class GroupPlan:
                 if i not in self._static_geoms:
                     probe = Batch(torch.zeros(1, b.obs.shape[1], dtype=b.obs.dtype), b.objects, b.sets)
                     self._static_geoms[i] = self._read(i, sh, probe)
-                g = self._static_geoms[i]
-                out.append(None if g is None else _expand(g, b.size))
+                out.append(self._static_geoms[i])  # batch 1: broadcast, or expanded by expand()
             else:
                 out.append(self._read(i, sh, b))
         return out
@@ -149,6 +149,11 @@ class GroupPlan:
         return Geom(sh.kind, idx=idx, off=off, bound=bound, p=sh.p, strict=sh.strict)
 
 
+def expand_geoms(geoms: list[Geom | None], n: int) -> list[Geom | None]:
+    """Geoms with a batch of 1 (static atoms) repeated to ``n`` states."""
+    return [None if g is None else _expand(g, n) for g in geoms]
+
+
 def _key(a: ir.Compare) -> ir.Compare:
     return ir.Compare(a.ops, a.args)
 
@@ -174,6 +179,7 @@ class DisjunctPlan:
         self.margin_fn: Callable[[Batch], torch.Tensor] = FormulaCompiler(target.dtype).margin(conj)
         self.truth_fn: Callable[[Batch], torch.Tensor] = tolerant_truth(conj, target.dtype)
         self.strict = any(sh.strict for sh in self.shapes)
+        self.fast_cache: dict[str, Any] = {}  # the merged box of a disjunct of static coordinate bounds
         self.recognised_convex = all(sh.kind in ("halfspace", "ball") for sh in self.shapes)
         self._convex: ConvexDisjunct | None | bool = False  # False: not built yet
         self._convex_part: ConvexDisjunct | None | bool = False

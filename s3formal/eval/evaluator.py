@@ -159,7 +159,13 @@ class CompiledSpec:
             bad = torch.isnan(raw)
             for check in c.checks:
                 bad = bad | torch.broadcast_to(check(b), (n,))
-            out[c.name] = (torch.broadcast_to(c.truth(b), (n,)) & ~bad, bad)
+            # the margin is sound (rho > 0 holds, rho < 0 does not): the exact comparisons are needed
+            # only where it is 0, so the truth is evaluated only when some state is there
+            holds = raw > 0
+            zero = raw == 0
+            if bool(zero.any()):
+                holds = holds | (zero & torch.broadcast_to(c.truth(b), (n,)))
+            out[c.name] = (holds & ~bad, bad)
         return out
 
     def evaluate(self, obs: Any, objects: Mapping[str, Any] | None = None) -> Evaluation:

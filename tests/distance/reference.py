@@ -81,7 +81,8 @@ class SpecGen:
         r = self.r
         if depth == 0 or r.random() < 0.35:
             if r.random() < 0.12:
-                return f"forall h in hs: {r.choice(['norm(p - h) >= 0.5', '(2 * h)[0] <= 3', 'norm(p - h, inf) > 0.25'])}"
+                body = r.choice(["norm(p - h) >= 0.5", "(2 * h)[0] <= 3", "norm(p - h, inf) > 0.25"])
+                return f"(forall h in hs: {body})"
             return self.atom()
         conn = r.choice(["and", "or", "or", "->"])
         a, b = self.formula(depth - 1), self.formula(depth - 1)
@@ -177,7 +178,7 @@ def within(spec: Spec, objects: dict[str, object], state: list[float], radius: f
         hs = []  # not read by the constraint (the caller checks NaN reads itself)
     d = build_domain(spec, {"hs": len(hs)})  # type: ignore[arg-type]
     enc = Encoder(d)
-    s = solver(2.0)
+    s = solver(1.0)
     s.add(*d.state_bounds())
     g = objects["g"]
     s.add(*[v == _rat(float(x)) for v, x in zip(d.objects["g"], g, strict=True)])  # type: ignore[arg-type]

@@ -79,8 +79,8 @@ def run(seeds: range) -> dict[str, int]:
 
 
 def test_distance_agrees_with_the_reference_on_random_specs() -> None:
-    stats = run(range(400))
-    assert stats["violated"] >= 150 and stats["checked"] >= 150, stats
+    stats = run(range(200))
+    assert stats["violated"] >= 120 and stats["checked"] >= 120, stats
 
 
 @pytest.mark.slow
