@@ -22,7 +22,7 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -64,6 +64,15 @@ class Problem:
     strict: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    balls: dict[int, tuple[np.ndarray, np.ndarray, float]] = field(default_factory=dict)
+    """Atoms that are 2-norm balls ``||x[idx] - centre|| <= t`` instead: atom -> (idx, centre, t)."""
+
+    def values(self, x: np.ndarray) -> np.ndarray:
+        """Each atom's ``g(x)`` (``<= 0`` where it holds)."""
+        v = self.w @ x + self.c
+        for i, (idx, centre, t) in self.balls.items():
+            v[i] = float(np.linalg.norm(x[idx] - centre)) - t
+        return v
 
 
 def _witness(t: Tree, sat: np.ndarray, slack: np.ndarray, out: list[int]) -> bool:
@@ -113,16 +122,29 @@ class _Search:
         self.box_a = np.array(box_a).reshape(-1, n)
         self.box_b = np.array(box_b)
         self.nodes = 0
+        self.failed = False
 
     def solve(self, committed: frozenset[int]) -> tuple[float, np.ndarray | None]:
         hit = self.cache.get(committed)
         if hit is None:
             self.nodes += 1
-            rows = sorted(committed)
+            rows = sorted(i for i in committed if i not in self.p.balls)
             a = np.vstack([self.p.w[rows], self.box_a]) if rows else self.box_a
             b = np.concatenate([-self.p.c[rows], self.box_b]) if rows else self.box_b
             strict = np.concatenate([self.p.strict[rows], np.zeros(len(self.box_b), dtype=bool)])
-            hit = self.cache[committed] = polytope.project(self.p.s, a, b, strict)
+            hit = polytope.project(self.p.s, a, b, strict)
+            balls = [self.p.balls[i] for i in sorted(committed) if i in self.p.balls]
+            x = hit[1]
+            if (
+                balls
+                and x is not None
+                and any(np.linalg.norm(x[j] - c) > t * (1 + 1e-12) for j, c, t in balls)
+            ):
+                hit = polytope.project_with_balls(self.p.s, a, b, balls)
+                if math.isnan(hit[0]):  # the solver failed: the node is dropped, and nothing is exact
+                    self.failed = True
+                    hit = (math.inf, None)
+            self.cache[committed] = hit
         return hit
 
     def run(self, budget: int) -> tuple[float, float]:
@@ -144,7 +166,7 @@ class _Search:
             seen.add(key)
             _, x = self.solve(committed)
             assert x is not None
-            v = self.p.w @ x + self.p.c
+            v = self.p.values(x)
             scale = TIGHT * (
                 1 + np.abs(self.p.c) + np.abs(self.p.w).sum(-1) * float(np.abs(x).max(initial=0))
             )
@@ -164,7 +186,7 @@ class _Search:
                 tight = frozenset(witnesses) - committed
                 tight = frozenset(i for i in tight if not slack[i])
                 if not tight:
-                    return d, d
+                    return d, (-math.inf if self.failed else d)
                 self._push(heap, counter, committed | tight, pending)
                 continue
             phi = pending[violated]
@@ -181,7 +203,7 @@ class _Search:
                         self._push(heap, counter, committed | {alt.atom}, rest)
                     else:
                         heapq.heappush(heap, (d, next(counter), committed, rest + (alt,)))
-        return math.inf, math.inf
+        return math.inf, (-math.inf if self.failed else math.inf)
 
     def _push(
         self,

@@ -25,6 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 
 from s3formal.distance import bnb
@@ -172,7 +173,9 @@ class DistanceEvaluator:
                 return d, torch.stack([e for _, e in fast]).all(0)
         geoms = expand_geoms(geoms, n)
         if gp.polyhedral:
-            return self._branch_and_bound(gp, t, s, geoms)
+            searched = self._branch_and_bound(gp, t, s, geoms)
+            if searched is not None:
+                return searched
         if gp.disjuncts is None:  # too large to normalise: no bound beyond the trivial one
             return torch.full((n,), math.inf, dtype=self.dtype), torch.zeros(n, dtype=torch.bool)
         ubs, lbs = [], []
@@ -193,22 +196,31 @@ class DistanceEvaluator:
 
     def _branch_and_bound(
         self, gp: GroupPlan, t: Target, s: torch.Tensor, geoms: list[Any]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        n = s.shape[0]
-        if geoms:
-            w = torch.stack([g.w for g in geoms], dim=1).numpy()  # (B, m, n)
-            c = torch.stack([g.c for g in geoms], dim=1).numpy()
-        strict = torch.tensor([g.strict for g in geoms], dtype=torch.bool).numpy()
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The exact search state by state (None when a ball atom has no closed form here)."""
+        n, k = s.shape
+        m = len(geoms)
+        w = torch.zeros(n, m, k, dtype=self.dtype)
+        c = torch.zeros(n, m, dtype=self.dtype)
+        balls: list[tuple[int, Any]] = []
+        for i, g in enumerate(geoms):
+            if g is None:
+                return None
+            if g.kind == "halfspace":
+                w[:, i] = g.w
+                c[:, i] = g.c
+            else:
+                balls.append((i, g))
+        strict = np.array([g.strict for g in geoms], dtype=bool)
         lo, hi = t.lo.numpy(), t.hi.numpy()
-        s_np = s.numpy()
+        s_np, w_np, c_np = s.numpy(), w.numpy(), c.numpy()
+        ball_np = [(i, g.idx.numpy(), (-g.off).numpy(), g.bound.numpy()) for i, g in balls]
         dist = torch.empty(n, dtype=self.dtype)
         exact = torch.empty(n, dtype=torch.bool)
-        for i in range(n):
-            if geoms:
-                p = bnb.Problem(s_np[i], w[i], c[i], strict, lo, hi)
-            else:
-                p = bnb.Problem(s_np[i], s_np[i, None, :0].reshape(0, len(lo)), s_np[i, :0], strict, lo, hi)
+        for r in range(n):
+            own = {i: (idx[r], centre[r], float(bound[r])) for i, idx, centre, bound in ball_np}
+            p = bnb.Problem(s_np[r], w_np[r], c_np[r], strict, lo, hi, own)
             ub, lb = bnb.distance(gp.tree, p, self.node_budget)
-            dist[i] = ub
-            exact[i] = ub <= lb + 1e-9 * (1 + abs(lb)) or (math.isinf(ub) and math.isinf(lb))
+            dist[r] = ub
+            exact[r] = ub <= lb + 1e-9 * (1 + abs(lb)) or (math.isinf(ub) and math.isinf(lb))
         return dist, exact

@@ -39,6 +39,11 @@ class Box:
         return bool((self.slo | self.shi).any())
 
 
+def _expand_box(box: Box, n: int) -> Box:
+    lo, hi, slo, shi = (x.expand(n, -1) for x in (box.lo, box.hi, box.slo, box.shi))
+    return Box(lo, hi, slo, shi, box.void.expand(n))
+
+
 def coordinate(g: Geom) -> torch.Tensor | None:
     """For a halfspace: the (B,) coordinate it bounds when ``w`` has one nonzero entry in every state; -1
     where ``w = 0`` (a flat atom); None otherwise."""
@@ -120,7 +125,7 @@ def fast_disjunct(
 
             other = [g for g in expand_geoms(list(other), n) if g is not None]
         if box.lo.shape[0] != n:
-            box = Box(*(x.expand(n, -1) for x in (box.lo, box.hi, box.slo, box.shi)), box.void.expand(n))
+            box = _expand_box(box, n)
     empty = box.empty
     exact = torch.ones(n, dtype=torch.bool)
     if not other:

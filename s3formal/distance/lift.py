@@ -72,13 +72,9 @@ def split(e: ir.Expr) -> tuple[str, list[ir.Expr]] | None:
 
 
 def _signed_sum(comps: list[ir.Expr], signs: tuple[int, ...]) -> ir.Expr:
-    acc: ir.Expr | None = None
-    for c, sg in zip(comps, signs, strict=True):
-        if acc is None:
-            acc = c if sg > 0 else ir.Neg(c)
-        else:
-            acc = ir.BinOp("+" if sg > 0 else "-", acc, c)
-    assert acc is not None
+    acc: ir.Expr = comps[0] if signs[0] > 0 else ir.Neg(comps[0])
+    for c, sg in zip(comps[1:], signs[1:], strict=True):
+        acc = ir.BinOp("+" if sg > 0 else "-", acc, c)
     return acc
 
 

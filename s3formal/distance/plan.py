@@ -91,7 +91,11 @@ class GroupPlan:
         self.tree: Tree = build_tree(formula, self.index)
         self.atoms = list(self.index)
         self.shapes = [classify(a) for a in self.atoms]
-        self.polyhedral = all(sh.kind == "halfspace" for sh in self.shapes)
+        # the branch and bound takes halfspaces and (closed) 2-norm balls
+        self.polyhedral = all(
+            sh.kind == "halfspace" or (sh.kind == "ball" and sh.p == 2.0 and not sh.strict)
+            for sh in self.shapes
+        )
         try:
             disjuncts: list[Disjunct] | None = dnf(formula, dnf_limit)
         except NormalFormTooLarge:

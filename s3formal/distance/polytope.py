@@ -87,3 +87,29 @@ def project(
             if ldp(s, a, tight) is None:
                 return math.inf, None
     return float(np.linalg.norm(x - s)), x
+
+
+def project_with_balls(
+    s: np.ndarray, a: np.ndarray, b: np.ndarray, balls: list[tuple[np.ndarray, np.ndarray, float]]
+) -> tuple[float, np.ndarray | None]:
+    """(distance, nearest point) for ``{a x <= b}`` intersected with 2-norm balls ``||x[idx] - c|| <= t``,
+    by cvxpy (Clarabel at tight tolerances); ``inf`` and None when empty, NaN and None when unsolved."""
+    import cvxpy as cp
+
+    from s3formal.distance.convex import OPTIONS
+
+    x = cp.Variable(s.shape[0])
+    cons = [a @ x <= b] if a.shape[0] else []
+    cons += [cp.norm(x[idx] - c, 2) <= t for idx, c, t in balls]
+    prob = cp.Problem(cp.Minimize(cp.norm(x - s, 2)), cons)
+    for options in OPTIONS["CLARABEL"]:
+        try:
+            prob.solve(solver="CLARABEL", **options)
+        except cp.error.SolverError:
+            continue
+        if prob.status == cp.OPTIMAL and x.value is not None:
+            point = np.asarray(x.value, dtype=float)
+            return float(np.linalg.norm(point - s)), point
+        if prob.status == cp.INFEASIBLE:
+            return math.inf, None
+    return math.nan, None

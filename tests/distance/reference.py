@@ -48,15 +48,15 @@ class SpecGen:
     def scalar(self, depth: int = 0) -> str:
         r = self.r
         c = lambda: _fmt(_num(r))  # noqa: E731
-        lin = [f"{c()} * x + {c()}", f"p[0] - {c()}", f"p[1] + {c()} * p[0]", f"x - p[1]", "x", "p[0]"]
+        lin = [f"{c()} * x + {c()}", f"p[0] - {c()}", f"p[1] + {c()} * p[0]", "x - p[1]", "x", "p[0]"]
         shapes = [
             lambda: r.choice(lin),
             lambda: f"norm(p - g, {r.choice(['1', '2', 'inf'])})",
             lambda: f"norm(p, {r.choice(['1', '2', 'inf'])})",
             lambda: f"abs(x - {c()})",
-            lambda: f"x * p[0]",
+            lambda: "x * p[0]",
             lambda: f"x ^ {r.choice([2, 3])}",
-            lambda: f"p[0] ^ 3",
+            lambda: "p[0] ^ 3",
             lambda: f"{r.choice(['min', 'max'])}({r.choice(lin)}, {r.choice(lin)})",
             lambda: f"(2 * p)[{r.randint(0, 1)}]",
             lambda: f"([1, 1] + p)[{r.randint(0, 1)}]",

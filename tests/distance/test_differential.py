@@ -39,8 +39,7 @@ def check_case(seed: int, stats: dict[str, int]) -> None:
         tag = f"{where}\nstate {state}: distance {d} exact {exact}"
         assert d >= 0, tag
         reads_nan = any(math.isnan(state[k]) for k in mentioned_cols(spec)) or (
-            "hs" in spec.constraints[0].sets
-            and any(math.isnan(v) for e in case.objects["hs"] for v in e)  # type: ignore[attr-defined]
+            "hs" in spec.constraints[0].sets and any(math.isnan(v) for e in case.objects["hs"] for v in e)  # type: ignore[attr-defined]
         )
         if reads_nan:
             if not bool(holds[i]):

@@ -1,0 +1,110 @@
+"""The exact branch and bound over lazily built DNFs, and the closed forms with a box."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from s3formal import parse_spec
+from s3formal.distance import polytope
+from s3formal.distance.core import DistanceEvaluator
+
+F64 = torch.float64
+
+OBSTACLES = """state p = obs[1:4] in [-3, 3]
+objects obst : vec3[*]
+constraint avoid : forall o in obst: norm(p - o, inf) >= 0.5
+constraint floor : p[2] >= -1
+constraint plane : p[0] + p[1] <= 2.5
+constraint speed : norm(p) <= 2.5
+"""
+
+
+def brute_force(s: np.ndarray, obst: np.ndarray) -> float:
+    """Every disjunct of the DNF (6^k of them), each a polytope (with the ball by cvxpy where it binds)."""
+    best = math.inf
+    base_a = [np.eye(3)[2] * -1, np.array([1.0, 1.0, 0.0])]
+    base_b = [1.0, 2.5]
+    for faces in itertools.product(range(6), repeat=len(obst)):
+        rows, rhs = list(base_a), list(base_b)
+        for o, f in zip(obst, faces, strict=True):
+            axis, sign = divmod(f, 2)
+            e = np.zeros(3)
+            e[axis] = 1.0 if sign else -1.0  # sign 1: p_i >= o_i + 0.5, i.e. -p_i <= -(o_i + 0.5)
+            rows.append(-e)
+            rhs.append(-(e[axis] * o[axis] + 0.5))
+        a = np.vstack(rows + [np.eye(3), -np.eye(3)])
+        b = np.concatenate([rhs, np.full(3, 3.0), np.full(3, 3.0)])
+        d, x = polytope.project(s, a, b, np.zeros(len(b), dtype=bool))
+        if x is not None and np.linalg.norm(x) > 2.5 + 1e-9:
+            d, x = polytope.project_with_balls(s, a, b, [(np.arange(3), np.zeros(3), 2.5)])
+        best = min(best, d)
+    return best
+
+
+def test_five_obstacles_in_3d_are_exact_and_match_the_enumerated_dnf() -> None:
+    rng = np.random.default_rng(4)
+    obst = rng.uniform(-1, 1, size=(5, 3))
+    # states inside obstacles (violated), one of them in the overlap of several
+    states = obst[[0, 1, 2, 3]] + rng.uniform(-0.2, 0.2, size=(4, 3))
+    obs = torch.tensor(np.concatenate([np.zeros((4, 1)), states], axis=1), dtype=F64)
+    r = DistanceEvaluator(parse_spec(OBSTACLES)).distance(obs, {"obst": obst.tolist()}, per_constraint=False)
+    assert bool(r.exact.all())
+    for i in range(4):
+        assert float(r.distance[i]) == pytest.approx(brute_force(states[i], obst), abs=1e-7)
+
+
+def test_no_cliff_past_256_disjuncts() -> None:
+    """6^4 = 1296 disjuncts (2-D, four obstacles with two-sided slabs): still exact and finite."""
+    text = (
+        "state p = obs[0:2] in [-4, 4]\nobjects obst : vec2[*]\n"
+        "constraint avoid : forall o in obst: norm(p - o, inf) >= 0.5 and abs(p[0] + p[1] - o[0]) >= 0.1\n"
+    )
+    obst = [[0.0, 0.0], [0.6, 0.0], [0.0, 0.6], [-0.6, -0.2]]
+    r = DistanceEvaluator(parse_spec(text)).distance(torch.tensor([[0.05, 0.05]], dtype=F64), {"obst": obst})
+    assert bool(r.exact[0]) and 0.4 < float(r.distance[0]) < 1.0
+
+
+@pytest.mark.parametrize(
+    ("text", "state", "want"),
+    [
+        # outside of a ball cut by the box: on the box face, not radial (issue 16, C)
+        (
+            "state acc = obs[0:2] in [-5, 1]\nconstraint c : norm(acc, 2) > 2.75",
+            [0.875, -0.125],
+            2.4399417159,
+        ),
+        # the radial point leaves the domain: along y instead
+        (
+            "state p = obs[0:2] in [-1.5, 1.5]\nconstraint c : norm(p) >= 1.6",
+            [1.2, 0.0],
+            math.hypot(0.3, math.sqrt(0.31)),
+        ),
+        # a ball cut by the box: along the diagonal to the sphere
+        (
+            "state p = obs[0:2] in [0, 1]\nconstraint c : norm(p - [2, 2]) <= 1.5",
+            [0.0, 0.0],
+            2 * math.sqrt(2) - 1.5,
+        ),
+        # ... and where the radial point leaves the box: on the face x = 1
+        (
+            "state p = obs[0:2] in [0, 1]\nconstraint c : norm(p - [2, 0]) <= 1.25",
+            [0.0, 3.0],
+            math.hypot(1, 3 - 0.75),
+        ),
+        # a halfspace cut by the box
+        (
+            "state p = obs[0:2] in [0, 1]\nconstraint c : p[0] + 2 * p[1] >= 2.5",
+            [0.0, 0.0],
+            math.sqrt(0.25 + 1),
+        ),
+    ],
+)
+def test_shapes_cut_by_the_box(text: str, state: list[float], want: float) -> None:
+    r = DistanceEvaluator(parse_spec(text)).distance(torch.tensor([state], dtype=F64))
+    assert bool(r.exact[0])
+    assert float(r.distance[0]) == pytest.approx(want, abs=1e-9)
