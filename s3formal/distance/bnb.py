@@ -217,7 +217,9 @@ class _Search:
             heapq.heappush(heap, (d, next(counter), committed, pending))
 
 
-def distance(tree: Tree, p: Problem, budget: int = NODE_BUDGET) -> tuple[float, float]:
-    """(upper bound, lower bound) of the distance from ``p.s`` to the set of ``tree`` within the box; equal
-    when the search closed the gap."""
-    return _Search(tree, p).run(budget)
+def distance(tree: Tree, p: Problem, budget: int = NODE_BUDGET) -> tuple[float, float, bool]:
+    """(upper bound, lower bound) of the distance from ``p.s`` to the set of ``tree`` within the box (equal
+    when the search closed the gap), and whether a solver failed on some node (then nothing is exact)."""
+    search = _Search(tree, p)
+    ub, lb = search.run(budget)
+    return ub, lb, search.failed

@@ -220,7 +220,14 @@ class DistanceEvaluator:
         for r in range(n):
             own = {i: (idx[r], centre[r], float(bound[r])) for i, idx, centre, bound in ball_np}
             p = bnb.Problem(s_np[r], w_np[r], c_np[r], strict, lo, hi, own)
-            ub, lb = bnb.distance(gp.tree, p, self.node_budget)
+            ub, lb, failed = bnb.distance(gp.tree, p, self.node_budget)
+            if failed:
+                state = np.array2string(s_np[r], precision=6, separator=", ")
+                self._stages.warnings.append(
+                    f"{t.label}: distance of the state {state}: no solver could solve a node of the search; "
+                    "reporting a verified upper bound instead"
+                )
             dist[r] = ub
-            exact[r] = ub <= lb + 1e-9 * (1 + abs(lb)) or (math.isinf(ub) and math.isinf(lb))
+            closed = ub <= lb + 1e-9 * (1 + abs(lb)) or (ub == math.inf and lb == math.inf)
+            exact[r] = closed and not failed
         return dist, exact

@@ -15,6 +15,7 @@ by a relative ``STRICT_MARGIN``: if that polytope is empty, so is the strict set
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from scipy.optimize import nnls
@@ -96,15 +97,20 @@ def project_with_balls(
     by cvxpy (Clarabel at tight tolerances); ``inf`` and None when empty, NaN and None when unsolved."""
     import cvxpy as cp
 
-    from s3formal.distance.convex import OPTIONS
+    from s3formal.distance import convex
 
     x = cp.Variable(s.shape[0])
     cons = [a @ x <= b] if a.shape[0] else []
     cons += [cp.norm(x[idx] - c, 2) <= t for idx, c, t in balls]
     prob = cp.Problem(cp.Minimize(cp.norm(x - s, 2)), cons)
-    for options in OPTIONS["CLARABEL"]:
+    tries = [(name, o) for name in convex.SOLVERS for o in convex.OPTIONS.get(name, ({},))]
+    for name, options in tries:
+        if name not in cp.installed_solvers():
+            continue
         try:
-            prob.solve(solver="CLARABEL", **options)
+            with warnings.catch_warnings():  # an inaccurate solution is judged by its status
+                warnings.simplefilter("ignore", UserWarning)
+                prob.solve(solver=name, **options)
         except cp.error.SolverError:
             continue
         if prob.status == cp.OPTIMAL and x.value is not None:
