@@ -102,11 +102,56 @@ def _split_binop(e: ir.BinOp) -> tuple[str, list[ir.Expr]] | None:
     return None
 
 
+def _number(e: ir.Expr) -> ir.Num | None:
+    """``e`` as a number when it is one, possibly negated."""
+    if isinstance(e, ir.Num):
+        return e
+    if isinstance(e, ir.Neg):
+        inner = _number(e.arg)
+        return None if inner is None else ir.Num(-inner.value)
+    return None
+
+
+def _power_atom(lo: ir.Expr, hi: ir.Expr, op: str) -> ir.Formula | None:
+    """``e^n <= c`` / ``c <= e^n`` (also ``e * e``) with ``c`` a number, as a comparison of ``e`` itself:
+    an odd power keeps its sign (``v^3 <= -1`` is ``v <= -1``), an even one is ``|e|^n``."""
+    for side, number, pow_left in ((lo, hi, True), (hi, lo, False)):
+        num = _number(number)
+        if num is None or not math.isfinite(num.value):
+            continue
+        if isinstance(side, ir.BinOp) and side.op == "*" and side.lhs == side.rhs and dim_of(side.lhs) == 0:
+            side = ir.Pow(side.lhs, 2)
+        if not isinstance(side, ir.Pow) or side.exp < 2:
+            continue
+        base, n, c = side.base, side.exp, num.value
+        if n % 2 == 1:
+            root = math.copysign(abs(c) ** (1.0 / n), c)
+            if root**n != c:  # the root is not exact in floating point: keep the atom as written
+                return None
+            args = (base, ir.Num(root)) if pow_left else (ir.Num(root), base)
+            return ir.Compare((op,), args)
+        strict = op == "<"
+        if pow_left:  # |e|^n <= c
+            if c < 0 or (c == 0 and strict):
+                return ir.BoolConst(False)
+        elif c < 0 or (c == 0 and not strict):  # c <= |e|^n always
+            return ir.BoolConst(True)
+        root = abs(c) ** (1.0 / n)
+        if root**n != abs(c):
+            return None
+        absolute = ir.Call("abs", (base,))
+        return ir.Compare((op,), (absolute, ir.Num(root)) if pow_left else (ir.Num(root), absolute))
+    return None
+
+
 def lift_atom(a: ir.Compare, budget: list[int]) -> ir.Formula:
     """An equivalent formula for the single comparison ``a`` with min/max/abs/inf- and 1-norms made into
     connectives (``budget[0]``: how many more atoms may be produced)."""
     lo, hi = a.args if a.ops[0] in ("<", "<=") else (a.args[1], a.args[0])
     op = "<" if a.ops[0] in ("<", ">") else "<="
+    powered = _power_atom(lo, hi, op)
+    if powered is not None:
+        return lift_atom(powered, budget) if isinstance(powered, ir.Compare) else powered
     for side, other, on_left in ((lo, hi, True), (hi, lo, False)):
         parts = split(side)
         if parts is None or budget[0] < len(parts[1]):
