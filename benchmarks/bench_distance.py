@@ -5,7 +5,11 @@ same run (the machine is noisy).
     python benchmarks/bench_distance.py [--quick] [--threads N]
 
 * closed forms: ``DistanceEvaluator`` on single-atom specs (ball, box, halfspace, outside of a ball), every
-  state violated, against a plain numpy projection of the same set (target: >= 5 M distances/s);
+  state violated, against a plain numpy projection of the same set (target: >= 0.5x of numpy at 65,536);
+* the box spec (specs/cartpole.s3): the graded reward of 4,096 states (target: under 1 ms), against numpy;
+* a union of 10 balls, against numpy's min over the balls;
+* 3-D, five inf-norm obstacles and three more constraints: the branch and bound (target: under 50 ms per
+  state, exact), against enumerating all 7,776 disjuncts;
 * convex path: a disjunct that needs cvxpy, solved through ``ConvexDisjunct`` (one DPP problem per chunk of
   states), against building a new ``cvxpy.Problem`` for each state (target: >= 10x per solve);
 * graded reward: ``PointGoal1`` stepped with random actions, then ``ConstraintReward`` over the collected
@@ -81,6 +85,113 @@ def closed_forms(n: int, budget: float) -> None:
         r_np = best_rate(lambda s=s, f=numpy_fn: f(s), n, budget)
         r_s3 = best_rate(lambda de=de, obs=obs: de.distance(obs), n, budget)
         print(f"{name:<16} {r_np / 1e6:>8.2f} {r_s3 / 1e6:>9.2f} {r_s3 / r_np:>6.2f}  {err:.1e}")
+
+
+def cartpole_box(n: int, budget: float) -> None:
+    """The box spec (specs/cartpole.s3): the graded reward as training calls it (the spec's distance
+    only), against the same numbers from numpy (the clip to the bounds, the domain, exp)."""
+    spec = load_spec("specs/cartpole.s3")
+    reward = ConstraintReward(spec)
+    rng = np.random.default_rng(2)
+    s = rng.uniform(-1, 1, size=(n, 4)) * np.array([2.4, 2.0, 0.2094, 2.0]) * 1.2
+    obs = torch.tensor(s)
+    lo = np.array([-1.0, -np.inf, -0.10471975511965977, -np.inf])
+
+    def numpy_reward() -> np.ndarray:
+        x = np.clip(s, lo, -lo)
+        return np.exp(-np.linalg.norm(x - s, axis=1))
+
+    got = reward(obs, per_constraint=False).reward.numpy()
+    err = float(np.abs(got - numpy_reward()).max())
+    r_np = best_rate(numpy_reward, n, budget)
+    r_s3 = best_rate(lambda: reward(obs, per_constraint=False), n, budget)
+    print(f"box spec (specs/cartpole.s3), graded reward of {n} states")
+    print(
+        f"  numpy {n / r_np * 1e3:7.3f} ms   s3formal {n / r_s3 * 1e3:7.3f} ms   ratio {r_s3 / r_np:.2f}"
+        f"   max |error| {err:.1e}"
+    )
+
+
+OBSTACLES = """state p = obs[1:4] in [-3, 3]
+objects obst : vec3[*]
+constraint avoid : forall o in obst: norm(p - o, inf) >= 0.5
+constraint floor : p[2] >= -1
+constraint plane : p[0] + p[1] <= 2.5
+constraint speed : norm(p) <= 2.5
+"""
+
+
+def obstacles_3d(states: int) -> None:
+    """Five inf-norm obstacles in 3-D and three more constraints (6^5 = 7776 disjuncts): the branch and
+    bound per state, against enumerating every disjunct (one exact polytope projection each)."""
+    import itertools
+
+    from s3formal.distance import polytope
+
+    rng = np.random.default_rng(4)
+    obst = rng.uniform(-1, 1, size=(5, 3))
+    pts = obst[rng.integers(0, 5, states)] + rng.uniform(-0.3, 0.3, size=(states, 3))
+    obs = torch.tensor(np.concatenate([np.zeros((states, 1)), pts], axis=1))
+    de = DistanceEvaluator(parse_spec(OBSTACLES))
+    t0 = time.perf_counter()
+    r = de.distance(obs, {"obst": obst.tolist()}, per_constraint=False)
+    t_bnb = (time.perf_counter() - t0) / states
+    # the baseline: all 7776 polytopes for the first state (the ball checked at each optimum)
+    s = pts[0]
+    t0 = time.perf_counter()
+    best = math.inf
+    for faces in itertools.product(range(6), repeat=5):
+        rows, rhs = [np.array([0.0, 0.0, -1.0]), np.array([1.0, 1.0, 0.0])], [1.0, 2.5]
+        for o, f in zip(obst, faces, strict=True):
+            e = np.zeros(3)
+            e[f // 2] = 1.0 if f % 2 else -1.0
+            rows.append(-e)
+            rhs.append(-(e[f // 2] * o[f // 2] + 0.5))
+        a = np.vstack(rows + [np.eye(3), -np.eye(3)])
+        b = np.concatenate([rhs, np.full(6, 3.0)])
+        d, x = polytope.project(s, a, b, np.zeros(len(b), dtype=bool))
+        if x is not None and np.linalg.norm(x) > 2.5 + 1e-9:
+            d, _ = polytope.project_with_balls(s, a, b, [(np.arange(3), np.zeros(3), 2.5)])
+        best = min(best, d)
+    t_enum = time.perf_counter() - t0
+    exact = float(r.exact.double().mean())
+    print(
+        f"3-D, five inf-norm obstacles and three constraints (7776 disjuncts), {states} states inside obstacles"
+    )
+    print(
+        f"  branch and bound {t_bnb * 1e3:7.1f} ms/state ({exact:.0%} exact)   enumerating the DNF "
+        f"{t_enum * 1e3:7.1f} ms/state   ratio {t_enum / t_bnb:.0f}x   |difference| "
+        f"{abs(float(r.distance[0]) - best):.1e}"
+    )
+
+
+def union_of_balls(n: int, budget: float) -> None:
+    """A union of 10 balls (``or`` of 10 atoms): min over the disjuncts' closed forms, against numpy."""
+    rng = np.random.default_rng(5)
+    centres = rng.uniform(-3, 3, size=(10, 2))
+    radii = rng.uniform(0.2, 0.6, size=10)
+    body = " or ".join(
+        f"norm(p - [{c[0]:.4f}, {c[1]:.4f}]) <= {r:.4f}" for c, r in zip(centres, radii, strict=True)
+    )
+    de = DistanceEvaluator(parse_spec(f"state p = obs[0:2]\nconstraint c : {body}"))
+    cr = np.array([[float(f"{c[0]:.4f}"), float(f"{c[1]:.4f}")] for c in centres])
+    rr = np.array([float(f"{r:.4f}") for r in radii])
+    s = rng.uniform(-4, 4, size=(n, 2))
+    obs = torch.tensor(s)
+
+    def numpy_fn() -> np.ndarray:
+        d = np.linalg.norm(s[:, None, :] - cr[None], axis=-1) - rr
+        return np.maximum(d.min(1), 0)
+
+    got = de.distance(obs).distance.numpy()
+    err = float(np.abs(got - numpy_fn()).max())
+    r_np = best_rate(numpy_fn, n, budget)
+    r_s3 = best_rate(lambda: de.distance(obs), n, budget)
+    print(f"union of 10 balls, batch {n}")
+    print(
+        f"  numpy {r_np / 1e6:6.2f} M/s   s3formal {r_s3 / 1e6:6.2f} M/s   ratio {r_s3 / r_np:.2f}"
+        f"   max |error| {err:.1e}"
+    )
 
 
 def convex_path(n: int) -> None:
@@ -166,6 +277,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} thread(s)")
     closed_forms(16384 if args.quick else 65536, 0.2 if args.quick else 1.0)
+    cartpole_box(4096, 0.2 if args.quick else 1.0)
+    union_of_balls(16384 if args.quick else 65536, 0.2 if args.quick else 1.0)
+    obstacles_3d(4 if args.quick else 12)
     convex_path(128 if args.quick else 512)
     print("graded reward on PointGoal1 with specs/point_goal.s3 (a rollout of 2048 steps)")
     graded_reward_share(2048)

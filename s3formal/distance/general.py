@@ -24,6 +24,8 @@ from s3formal.lang.resolve import Spec
 ALTERNATING_ROUNDS = 8
 SEARCH_SAMPLES = 512
 REFINE_ROUNDS = 20
+SOLVER_TOL = 1e-8
+"""A cvxpy optimum is trusted (exact) when it satisfies its atoms to this relative margin."""
 VERIFY_ROWS = 65536
 """How many (candidate, state) rows one verification call may hold."""
 
@@ -48,9 +50,28 @@ class Stages:
         lb = torch.stack([p.dist for p in known]).amax(0)
         if plan.convex is not None:
             try:
-                return self._convex(plan, t, b, s, atom_proj)
+                ub_c, lb_c, solid = self._convex(plan, t, b, s, atom_proj)
             except SolverError as err:  # reported, and the rows get the verified bounds below instead
                 self.warnings.append(f"{err}; reporting a verified upper bound instead")
+            else:
+                if bool(solid.all()):
+                    return ub_c, lb_c
+                # the solver's point misses the set (a degenerate cone, say): those rows get the stages
+                ub, lb = self._stages(plan, t, b, s, geoms, atom_proj, known, lb)
+                return torch.where(solid, ub_c, ub), torch.where(solid, lb_c, lb)
+        return self._stages(plan, t, b, s, geoms, atom_proj, known, lb)
+
+    def _stages(
+        self,
+        plan: DisjunctPlan,
+        t: Target,
+        b: Batch,
+        s: torch.Tensor,
+        geoms: list[Geom | None],
+        atom_proj: list[Projection | None],
+        known: list[Projection],
+        lb: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         if len(geoms) == 1 and atom_proj[0] is not None:
             # one atom: its own nearest point is the answer wherever that point lies in the domain
             inside = self._lands(plan, t, b, s, atom_proj[0].point)
@@ -77,8 +98,11 @@ class Stages:
                 d_np, x_np = part.solve_points(s2.detach().numpy().astype(np.float64), layout)
                 d_c = torch.as_tensor(d_np, dtype=self.dtype)
                 x_c = torch.as_tensor(x_np, dtype=self.dtype)
-                lb[rest] = torch.maximum(lb[rest], d_c)
                 ok = self._feasible(plan, t, sub, x_c)
+                x_safe = torch.where(torch.isnan(x_c), s2, x_c)
+                m = torch.broadcast_to(part_margin(plan, sub, t, x_safe), (len(rest),))
+                accurate = (m >= -SOLVER_TOL * (1 + x_safe.abs().amax(-1))) | torch.isinf(d_c)
+                lb[rest] = torch.where(accurate, torch.maximum(lb[rest], d_c), lb[rest])
                 ub[rest] = torch.where(ok, torch.minimum(ub[rest], d_c), ub[rest])
         general = any(g is None for g in geoms)
         rest = ((ub > lb + 1e-9 * (1 + lb.abs())) & (general | ~torch.isfinite(ub))).nonzero().flatten()
@@ -89,8 +113,10 @@ class Stages:
 
     def _convex(
         self, plan: DisjunctPlan, t: Target, b: Batch, s: torch.Tensor, atom_proj: list[Projection | None]
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A convex disjunct: exact, by the closed form where it applies, else by cvxpy."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """A convex disjunct: exact, by the closed form where it applies, else by cvxpy; the third tensor
+        says where the solver's point satisfies the disjunct to ``SOLVER_TOL`` (else the rows need the
+        other stages)."""
         assert plan.convex is not None
         ub = torch.full((b.size,), math.inf, dtype=self.dtype)
         if plan.recognised_convex and len(atom_proj) == 1 and atom_proj[0] is not None:
@@ -100,6 +126,7 @@ class Stages:
             ub = torch.where(inside, atom_proj[0].dist, math.inf)
         rest = (~torch.isfinite(ub)).nonzero().flatten()
         lb = ub.clone()
+        solid = torch.ones(b.size, dtype=torch.bool)
         if len(rest):
             sub = rows_of(b, rest, self.spec, None)
             layout = layout_values(plan.convex, sub)
@@ -114,6 +141,11 @@ class Stages:
                 solved[finite], points[finite] = plan.convex.solve_points(s_np[finite], finite_layout)
             d = torch.as_tensor(solved, dtype=self.dtype)
             ub[rest] = d
+            x_all = torch.as_tensor(points, dtype=self.dtype)
+            x_safe = torch.where(torch.isnan(x_all), s[rest], x_all)
+            m = torch.broadcast_to(plan.margin_fn(with_state(sub, t.cols, x_safe)), (len(rest),))
+            accurate = (m >= -SOLVER_TOL * (1 + x_safe.abs().amax(-1))) | torch.isinf(d)
+            solid[rest] = accurate & torch.as_tensor(finite)
             if plan.strict:
                 # the closed set's optimum is the strict set's infimum when the strict set is not empty
                 # (convexity): a point near the optimum, further from the state, must satisfy it
@@ -123,7 +155,7 @@ class Stages:
                 )
                 ub[rest] = torch.where(there, d, math.inf)
             lb[rest] = torch.where(torch.as_tensor(finite), d, 0.0)
-        return ub, lb
+        return ub, lb, solid
 
     def _search(
         self, plan: DisjunctPlan, t: Target, b: Batch, s: torch.Tensor, ub: torch.Tensor
@@ -294,9 +326,9 @@ class Stages:
         best = torch.full((b.size,), math.inf, dtype=self.dtype)
         point = torch.full_like(s, math.nan)
         lo, hi = t.box(self.dtype)
-        # a point on a boundary may miss the set by rounding (or, for a strict atom, by its very
-        # boundary): each candidate is also tried a little further on
-        if cands:
+        # a point on the boundary of a strict atom is not in its set, which may be just beyond it: each
+        # candidate is also tried a little further on (non-strict atoms accept rounding, VERIFY_TOL)
+        if t.strict and cands:
             cands = cands + [nudged(s, torch.where(torch.isnan(c), s, c)) for c in cands]
         per_call = max(1, VERIFY_ROWS // max(b.size, 1))
         for start in range(0, len(cands), per_call):
@@ -330,3 +362,8 @@ class Stages:
         d = hi * torch.linalg.vector_norm(xs - s, dim=-1)
         end = self._feasible(plan, t, b, s + hi.unsqueeze(-1) * (xs - s))  # only a verified point counts
         return torch.where(have & end, d, math.inf)
+
+
+def part_margin(plan: DisjunctPlan, b: Batch, t: Target, x: torch.Tensor) -> torch.Tensor:
+    """The margin of the convex part's atoms at ``x`` (compiled once per disjunct)."""
+    return plan.part_margin_fn()(with_state(b, t.cols, x))

@@ -187,6 +187,18 @@ class DisjunctPlan:
         self.recognised_convex = all(sh.kind in ("halfspace", "ball") for sh in self.shapes)
         self._convex: ConvexDisjunct | None | bool = False  # False: not built yet
         self._convex_part: ConvexDisjunct | None | bool = False
+        self._part_margin: Callable[[Batch], torch.Tensor] | None = None
+
+    def part_margin_fn(self) -> Callable[[Batch], torch.Tensor]:
+        """The margin of the atoms in :attr:`convex_part` (their conjunction)."""
+        part = self.convex_part
+        if self._part_margin is None:
+            atoms = part.atoms if part is not None else ()
+            conj: ir.Formula = (
+                ir.And(tuple(atoms)) if len(atoms) > 1 else (atoms[0] if atoms else ir.BoolConst(True))
+            )
+            self._part_margin = FormulaCompiler(self.target.dtype).margin(conj)
+        return self._part_margin
 
     @property
     def convex_part(self) -> ConvexDisjunct | None:

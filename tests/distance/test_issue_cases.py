@@ -104,7 +104,7 @@ def test_odd_powers_keep_their_sign() -> None:
     assert float(d.distance[0]) == pytest.approx(math.sqrt(5.0), abs=1e-9) and bool(d.exact[0])
 
 
-# -- C: loose bounds, flags, and the conjunction's rounding ----------------------------------------------------
+# -- C: loose bounds, flags, and the conjunction's rounding ---------------------------------------------
 
 
 def test_outside_of_a_ball_cut_by_the_domain() -> None:
