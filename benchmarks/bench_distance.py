@@ -156,7 +156,7 @@ def obstacles_3d(states: int) -> None:
     t_enum = time.perf_counter() - t0
     exact = float(r.exact.double().mean())
     print(
-        f"3-D, five inf-norm obstacles and three constraints (7776 disjuncts), {states} states inside obstacles"
+        f"3-D, five inf-norm obstacles and three constraints (7776 disjuncts), {states} states in obstacles"
     )
     print(
         f"  branch and bound {t_bnb * 1e3:7.1f} ms/state ({exact:.0%} exact)   enumerating the DNF "
