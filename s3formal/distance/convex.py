@@ -37,7 +37,6 @@ OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
         },
         {},
     ),
-    "SCS": ({"eps_abs": 1e-10, "eps_rel": 1e-10, "max_iters": 20000}, {}),
 }
 
 
