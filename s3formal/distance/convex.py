@@ -27,6 +27,7 @@ from s3formal.lang import ir
 SOLVERS = ("CLARABEL", "SCS")
 OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
     # tight tolerances first (distances are promised to 1e-9), then the solver's defaults
+    "SCS": ({"max_iters": 2000},),  # a fallback, bounded: its answer is checked against the set anyway
     "CLARABEL": (
         {
             "tol_gap_abs": 1e-12,
