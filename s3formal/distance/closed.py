@@ -193,17 +193,23 @@ def _outside_enumerate(
             continue
         fixed = torch.tensor([p != 0 for p in pattern])
         at = torch.where(torch.tensor([p == 1 for p in pattern]), ls, hs)
-        r2 = t * t - (torch.where(fixed, at - centre, 0.0) ** 2).sum(-1)
+        r2 = t.clamp(min=0) ** 2 - (torch.where(fixed, at - centre, 0.0) ** 2).sum(-1)
         free_u = torch.where(fixed, 0.0, u)
         fn = torch.linalg.vector_norm(free_u, dim=-1)
         r = r2.clamp(min=0).sqrt()
         direction = free_u / torch.where(fn > 0, fn, 1.0).unsqueeze(-1)
-        for sign in (1.0, -1.0):
-            radial = centre + sign * r.unsqueeze(-1) * direction
-            y = torch.where(fixed, at, torch.where((fn >= r).unsqueeze(-1), ys, radial))
+        # the free coordinates: where they are (the sphere inactive), or on the sphere, toward the state
+        # or away from it (the only points there that meet the optimality conditions)
+        for sign in (0.0, 1.0, -1.0):
+            if sign == 0.0:
+                y = torch.where(fixed, at, ys)
+            else:
+                y = torch.where(fixed, at, centre + sign * r.unsqueeze(-1) * direction)
             ok = ((y >= ls - tol.unsqueeze(-1)) & (y <= hs + tol.unsqueeze(-1))).all(-1)
             norm = torch.linalg.vector_norm(y - centre, dim=-1)
-            ok &= (norm >= t - tol) & ~((fn == 0) & (r > 0))
+            ok &= norm >= t - tol
+            if sign != 0.0 and not bool(fixed.all()):
+                ok &= ~((fn == 0) & (r > 0))  # the free sphere around the state: below
             if strict and bool(fixed.all()):
                 ok &= norm > t + tol  # a vertex on the sphere may be a point the open set never nears
             d = torch.sqrt(((y - ys) ** 2).sum(-1) + rest)
