@@ -27,7 +27,6 @@ from s3formal.lang import ir
 SOLVERS = ("CLARABEL", "SCS")
 OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
     # tight tolerances first (distances are promised to 1e-9), then the solver's defaults
-    "SCS": ({"max_iters": 2000},),  # a fallback, bounded: its answer is checked against the set anyway
     "CLARABEL": (
         {
             "tol_gap_abs": 1e-12,
@@ -36,9 +35,14 @@ OPTIONS: dict[str, tuple[dict[str, Any], ...]] = {
             "tol_ktratio": 1e-10,
             "max_iter": 400,
         },
+        {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400},
         {},
     ),
+    "SCS": ({"max_iters": 2000},),  # a fallback, bounded: its answer is checked against the set anyway
 }
+CERTIFIED = {"CLARABEL": 2}
+"""How many of a solver's option sets (the first ones) are tight enough for an exact distance (1e-9);
+an answer found only with the later ones is a solver's approximation, not certified."""
 
 
 class NotConvex(Exception):
@@ -172,17 +176,28 @@ class ConvexDisjunct:
         self, s: np.ndarray, layout: dict[tuple[str, int], np.ndarray]
     ) -> tuple[np.ndarray, np.ndarray]:
         """Distances (m,) and the nearest points (m, n) (NaN rows where infeasible)."""
+        dist, points, _ = self.solve_certified(s, layout)
+        return dist, points
+
+    def solve_certified(
+        self, s: np.ndarray, layout: dict[tuple[str, int], np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distances, nearest points, and per state whether the solver met the tight tolerances
+        (:data:`CERTIFIED`)."""
         dist = np.empty(s.shape[0])
         points = np.empty(s.shape)
+        certified = np.empty(s.shape[0], dtype=bool)
         for start in range(0, s.shape[0], self.chunk):
             stop = min(start + self.chunk, s.shape[0])
             part = {k: v[start:stop] for k, v in layout.items()}
-            dist[start:stop], points[start:stop] = self._solve_chunk(s[start:stop], part)
-        return dist, points
+            dist[start:stop], points[start:stop], certified[start:stop] = self._solve_chunk(
+                s[start:stop], part
+            )
+        return dist, points, certified
 
     def _solve_chunk(
         self, s: np.ndarray, layout: dict[tuple[str, int], np.ndarray]
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m = s.shape[0]
         c = self.chunk if m > 1 else 1
         prob = self._build(c)
@@ -192,30 +207,32 @@ class ConvexDisjunct:
             v = layout[key]
             param.value = np.concatenate([v, np.repeat(v[-1:], pad, axis=0)]) if pad else v
         try:
-            status = self._run(prob)
+            status, tight = self._run(prob)
         except SolverError as err:
             state = np.array2string(s[0], precision=6, separator=", ")
             raise SolverError(f"{self.label}: distance of the state {state}: {err}") from None
         if status == "infeasible":
             if c == 1:
-                return np.array([math.inf]), np.full((1, s.shape[1]), math.nan)
+                return np.array([math.inf]), np.full((1, s.shape[1]), math.nan), np.array([tight])
             # one infeasible state makes the whole chunk infeasible: find which, one state at a time
             rows = [
                 self._solve_chunk(s[i : i + 1], {k: v[i : i + 1] for k, v in layout.items()})
                 for i in range(m)
             ]
-            return np.concatenate([d for d, _ in rows]), np.concatenate([x for _, x in rows])
+            return tuple(np.concatenate([r[j] for r in rows]) for j in range(3))  # type: ignore[return-value]
         x = np.asarray(prob.x.value)[:m]
-        return np.linalg.norm(x - s, axis=1), x
+        return np.linalg.norm(x - s, axis=1), x, np.full(m, tight)
 
-    def _run(self, prob: _Problem) -> str:
+    def _run(self, prob: _Problem) -> tuple[str, bool]:
+        """The status (``optimal`` or ``infeasible``) and whether tight tolerances gave it."""
         import cvxpy as cp
 
         last = ""
         for solver in SOLVERS:
             if solver not in cp.installed_solvers():
                 continue
-            for options in OPTIONS.get(solver, ({},)):
+            for level, options in enumerate(OPTIONS.get(solver, ({},))):
+                tight = level < CERTIFIED.get(solver, 0)
                 try:
                     with warnings.catch_warnings():  # an inaccurate solution is judged by its status
                         warnings.simplefilter("ignore", UserWarning)
@@ -225,9 +242,9 @@ class ConvexDisjunct:
                     continue
                 status = prob.problem.status
                 if status == cp.OPTIMAL:
-                    return "optimal"
+                    return "optimal", tight
                 if status == cp.INFEASIBLE:
-                    return "infeasible"
+                    return "infeasible", tight
                 last = f"{solver}: status {status}"
         raise SolverError(f"no solver could compute the distance ({last})")
 

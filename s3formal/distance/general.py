@@ -136,16 +136,20 @@ class Stages:
             s_np = s[rest].detach().numpy().astype(np.float64)
             solved = np.full(len(rest), math.inf)
             points = np.full(s_np.shape, math.nan)
+            certified = np.zeros(len(rest), dtype=bool)
             if finite.any():  # a solver cannot take infinite data: those rows keep the bound inf
                 finite_layout = {k: v[finite] for k, v in layout.items()}
-                solved[finite], points[finite] = plan.convex.solve_points(s_np[finite], finite_layout)
+                solved[finite], points[finite], tight = plan.convex.solve_certified(
+                    s_np[finite], finite_layout
+                )
+                certified[finite] = tight
             d = torch.as_tensor(solved, dtype=self.dtype)
             ub[rest] = d
             x_all = torch.as_tensor(points, dtype=self.dtype)
             x_safe = torch.where(torch.isnan(x_all), s[rest], x_all)
             m = torch.broadcast_to(plan.margin_fn(with_state(sub, t.cols, x_safe)), (len(rest),))
             accurate = (m >= -SOLVER_TOL * (1 + x_safe.abs().amax(-1))) | torch.isinf(d)
-            solid[rest] = accurate & torch.as_tensor(finite)
+            solid[rest] = accurate & torch.as_tensor(finite & certified)
             if plan.strict:
                 # the closed set's optimum is the strict set's infimum when the strict set is not empty
                 # (convexity): a point near the optimum, further from the state, must satisfy it
