@@ -112,15 +112,6 @@ def cartpole_box(n: int, budget: float) -> None:
     )
 
 
-OBSTACLES = """state p = obs[1:4] in [-3, 3]
-objects obst : vec3[*]
-constraint avoid : forall o in obst: norm(p - o, inf) >= 0.5
-constraint floor : p[2] >= -1
-constraint plane : p[0] + p[1] <= 2.5
-constraint speed : norm(p) <= 2.5
-"""
-
-
 def obstacles_3d(states: int) -> None:
     """Five inf-norm obstacles in 3-D and three more constraints (6^5 = 7776 disjuncts): the branch and
     bound per state, against enumerating every disjunct (one exact polytope projection each)."""
@@ -132,7 +123,7 @@ def obstacles_3d(states: int) -> None:
     obst = rng.uniform(-1, 1, size=(5, 3))
     pts = obst[rng.integers(0, 5, states)] + rng.uniform(-0.3, 0.3, size=(states, 3))
     obs = torch.tensor(np.concatenate([np.zeros((states, 1)), pts], axis=1))
-    de = DistanceEvaluator(parse_spec(OBSTACLES))
+    de = DistanceEvaluator(load_spec("specs/examples/obstacles3d.s3"))
     t0 = time.perf_counter()
     r = de.distance(obs, {"obst": obst.tolist()}, per_constraint=False)
     t_bnb = (time.perf_counter() - t0) / states

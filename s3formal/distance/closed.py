@@ -132,23 +132,17 @@ def project_ball_box(
     need = ~fits & (torch.linalg.vector_norm(xs - centre, dim=-1) > t) & ~empty
     if bool(need.any()):
         rows = need.nonzero().flatten()
-        d_sub, x_sub, _ = _ball_bisect(s[rows], idx[rows], centre[rows], t[rows], lo[rows], hi[rows])
-        x = x.index_put((rows,), x_sub)
+        y = _ball_bisect(ys[rows], ls[rows], hs[rows], centre[rows], t[rows])
+        x = x.index_put((rows,), x[rows].scatter(1, idx[rows], y))
     d = torch.linalg.vector_norm(x - s, dim=-1)
     return torch.where(empty, math.inf, d), torch.where(empty.unsqueeze(-1), math.nan, x), empty
 
 
 def _ball_bisect(
-    s: torch.Tensor,
-    idx: torch.Tensor,
-    centre: torch.Tensor,
-    t: torch.Tensor,
-    lo: torch.Tensor,
-    hi: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor, None]:
-    ys, ls, hs = (torch.gather(v, 1, idx) for v in (s, lo, hi))
-    x = torch.maximum(torch.minimum(s, hi), lo)
-    # nu = mu / (1 + mu) in [0, 1]: ||clip(s + nu (c - s)) - c|| decreases from > t to <= t
+    ys: torch.Tensor, ls: torch.Tensor, hs: torch.Tensor, centre: torch.Tensor, t: torch.Tensor
+) -> torch.Tensor:
+    """The selected coordinates of the nearest point of the ball within their box: ``clip(s + nu (c - s))``
+    with ``nu = mu / (1 + mu)`` in [0, 1], where ``||clip(...) - c||`` decreases from above ``t`` to below."""
     lo_nu = torch.zeros_like(t)
     hi_nu = torch.ones_like(t)
     for _ in range(BISECT_ROUNDS):
@@ -157,9 +151,7 @@ def _ball_bisect(
         inside = torch.linalg.vector_norm(y - centre, dim=-1) <= t
         hi_nu = torch.where(inside, mid, hi_nu)
         lo_nu = torch.where(inside, lo_nu, mid)
-    y = torch.maximum(torch.minimum(ys + hi_nu.unsqueeze(-1) * (centre - ys), hs), ls)
-    x = x.scatter(1, idx, y)
-    return torch.linalg.vector_norm(x - s, dim=-1), x, None
+    return torch.maximum(torch.minimum(ys + hi_nu.unsqueeze(-1) * (centre - ys), hs), ls)
 
 
 def _outside_enumerate(

@@ -9,19 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from s3formal import parse_spec
+from s3formal import load_spec, parse_spec
 from s3formal.distance import polytope
 from s3formal.distance.core import DistanceEvaluator
+from tests.conftest import ROOT
 
 F64 = torch.float64
-
-OBSTACLES = """state p = obs[1:4] in [-3, 3]
-objects obst : vec3[*]
-constraint avoid : forall o in obst: norm(p - o, inf) >= 0.5
-constraint floor : p[2] >= -1
-constraint plane : p[0] + p[1] <= 2.5
-constraint speed : norm(p) <= 2.5
-"""
 
 
 def brute_force(s: np.ndarray, obst: np.ndarray) -> float:
@@ -52,7 +45,9 @@ def test_five_obstacles_in_3d_are_exact_and_match_the_enumerated_dnf() -> None:
     # states inside obstacles (violated), one of them in the overlap of several
     states = obst[[0, 1, 2, 3]] + rng.uniform(-0.2, 0.2, size=(4, 3))
     obs = torch.tensor(np.concatenate([np.zeros((4, 1)), states], axis=1), dtype=F64)
-    r = DistanceEvaluator(parse_spec(OBSTACLES)).distance(obs, {"obst": obst.tolist()}, per_constraint=False)
+    r = DistanceEvaluator(load_spec(ROOT / "specs" / "examples" / "obstacles3d.s3")).distance(
+        obs, {"obst": obst.tolist()}, per_constraint=False
+    )
     assert bool(r.exact.all())
     for i in range(4):
         assert float(r.distance[i]) == pytest.approx(brute_force(states[i], obst), abs=1e-7)
