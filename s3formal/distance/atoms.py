@@ -173,6 +173,30 @@ class Geom:
         w, c, idx, off, bound = (pick(x) for x in (self.w, self.c, self.idx, self.off, self.bound))
         return Geom(self.kind, w, c, idx, off, bound, self.p, self.strict)
 
+    def distance(self, s: torch.Tensor) -> torch.Tensor:
+        """The distance to the atom's closure alone (the fast path's answer with no box), without the
+        nearest point: a few batched operations."""
+        if self.kind == "halfspace":
+            assert self.w is not None and self.c is not None
+            wn = torch.linalg.vector_norm(self.w, dim=-1)
+            viol = (s * self.w).sum(-1) + self.c
+            if bool((wn > 0).all()):
+                return viol.clamp(min=0) / wn
+            return self.project(s).dist
+        assert self.idx is not None and self.off is not None and self.bound is not None
+        if self.p != 2.0:
+            return self.project(s).dist
+        if self.idx.shape[-1] == s.shape[-1] and _identity(self.idx):
+            sel = s
+        else:
+            sel = torch.gather(s, 1, self.idx.expand(s.shape[0], -1))
+        r = torch.linalg.vector_norm(sel + self.off, dim=-1)
+        if self.kind == "ball":
+            empty = (self.bound <= 0) if self.strict else (self.bound < 0)
+            d = (r - self.bound).clamp(min=0)
+            return torch.where(empty, math.inf, d) if bool(empty.any()) else d
+        return (self.bound - r).clamp(min=0)
+
     def project(self, s: torch.Tensor) -> Projection:
         """The nearest point of the atom's closure (for a strict atom whose set is empty: none)."""
         if self.kind == "halfspace":
@@ -180,6 +204,11 @@ class Geom:
         if self.kind == "ball":
             return project_ball(s, self.idx, self.off, self.bound, self.p, self.strict)  # type: ignore[arg-type]
         return project_outside(s, self.idx, self.off, self.bound, self.p)  # type: ignore[arg-type]
+
+
+def _identity(idx: torch.Tensor) -> bool:
+    """Whether every row of ``idx`` selects all coordinates in order (then no gather is needed)."""
+    return bool((idx == torch.arange(idx.shape[-1])).all())
 
 
 def selection(mat: torch.Tensor) -> torch.Tensor | None:

@@ -243,6 +243,8 @@ def project_outside_box(
     r = torch.linalg.vector_norm(u, dim=-1)
     radial = centre + u * (t / torch.where(r > 0, r, 1.0)).clamp(min=1).unsqueeze(-1)
     fits = (r > 0) & ((radial >= ls) & (radial <= hs)).all(-1)
+    if strict:  # the open set reaches the radial point from beyond it: that side must be in the box too
+        fits &= ((radial > ls) | (u >= 0)).all(-1) & ((radial < hs) | (u <= 0)).all(-1)
     x = torch.maximum(torch.minimum(s, hi), lo).scatter(1, idx, radial)
     d = torch.linalg.vector_norm(x - s, dim=-1)
     empty = torch.zeros_like(fits)

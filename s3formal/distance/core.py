@@ -125,7 +125,7 @@ class DistanceEvaluator:
         if not t.cols:  # the formula reads no state: no state satisfies it where it is false
             return Distances(torch.where(holds & ~bad, 0.0, math.inf).to(self.dtype), exact)
         # an infinite coordinate is infinitely far from every (finite) satisfying state
-        far = bad | ~torch.isfinite(b.obs[:, t.cols]).all(-1)
+        far = bad | ~torch.isfinite(b.obs[:, t.index]).all(-1)
         todo_mask = ~holds & ~far
         if not bool(todo_mask.any()):
             return Distances(torch.where(far & ~holds, math.inf, 0.0).to(self.dtype), exact)
@@ -151,7 +151,7 @@ class DistanceEvaluator:
     def _group(self, t: Target, b: Batch, key: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
         n = b.size
         gp = t.plans(key, self.dnf_limit)
-        s = b.obs[:, t.cols]
+        s = b.obs[:, t.index]
         geoms = gp.geoms(b)
         if gp.disjuncts is not None and len(gp.disjuncts) <= FAST_DISJUNCTS:
             if not gp.disjuncts:  # F is false for this layout

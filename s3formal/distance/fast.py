@@ -118,6 +118,9 @@ def fast_disjunct(
         box = merge(lo.unsqueeze(0), hi.unsqueeze(0), bounds)
         if static and not other and cache is not None:
             cache["box"] = box
+    if other and not bounds_used and free_box and not box.strict:
+        # no box at all: the shape's own closed form (its strict emptiness included), broadcast
+        return other[0].distance(s), torch.ones(n, dtype=torch.bool)
     if other:
         n_other = other[0].bound.shape[0] if other[0].bound is not None else other[0].c.shape[0]  # type: ignore[union-attr]
         if n_other != n:
@@ -134,10 +137,6 @@ def fast_disjunct(
     if box.strict:
         return None  # an open box side with another shape: the general machinery decides emptiness
     g = other[0]
-    if not bounds_used and free_box:
-        # no box at all: the shape's own closed form (its strict emptiness included)
-        proj = g.project(s)
-        return proj.dist, exact
     if g.kind == "halfspace":
         assert g.w is not None and g.c is not None
         neg = torch.full_like(g.c, -math.inf)

@@ -58,6 +58,9 @@ class Target:
             for k in range(sv.start, sv.end):
                 self.cols.append(k)
                 self.bounds.append((sv.lo, sv.hi))
+        contiguous = bool(self.cols) and self.cols == list(range(self.cols[0], self.cols[0] + len(self.cols)))
+        self.index: slice | list[int] = slice(self.cols[0], self.cols[-1] + 1) if contiguous else self.cols
+        """How to take the coordinates from ``obs`` (a slice, a view, where they are contiguous)."""
         self.lo = torch.tensor([lo for lo, _ in self.bounds], dtype=dtype)
         self.hi = torch.tensor([hi for _, hi in self.bounds], dtype=dtype)
         self.reader = AffineReader(self.cols, dtype)
