@@ -9,7 +9,8 @@ as feasible.
 
 Strict rows: a convex set ``{A x <= b}`` with some rows strict has, when it is not empty, the closed
 polytope as its closure, so the distance is the same. Emptiness is decided by tightening the strict rows
-by a relative ``STRICT_MARGIN``: if that polytope is empty, so is the strict set (to that margin).
+by a relative ``STRICT_MARGIN`` (above the solver's tolerance): the set counts as not empty when that
+polytope has a point that satisfies the strict rows strictly in floating point.
 """
 
 from __future__ import annotations
@@ -22,7 +23,9 @@ from scipy.optimize import nnls
 
 FEAS_TOL = 1e-9
 """A row counts as satisfied when ``A x - b <= FEAS_TOL * (1 + |b| + ||A|| |x|)``."""
-STRICT_MARGIN = 1e-11
+STRICT_MARGIN = 1e-8
+"""Strict rows are tightened by this (relative) to decide emptiness: above the solver's tolerance, so a
+strict set thinner than this counts as empty."""
 
 
 def _scale(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -83,9 +86,10 @@ def project(
         return math.inf, None
     if bool(strict.any()):
         sx = a[strict] @ x - b[strict]
-        if not bool((sx < 0).all()):
+        if not bool((sx < -FEAS_TOL * _scale(a, b, x)[strict]).all()):  # not clearly inside: rounding
             tight = b - np.where(strict, STRICT_MARGIN * _scale(a, b, x), 0.0)
-            if ldp(s, a, tight) is None:
+            inner = ldp(s, a, tight)
+            if inner is None or not bool((a[strict] @ inner - b[strict] < 0).all()):  # in floating point
                 return math.inf, None
     return float(np.linalg.norm(x - s)), x
 

@@ -63,6 +63,8 @@ class SpecGen:
             lambda: f"(p - g)[{r.randint(0, 1)}]",
             lambda: "k * x",
             lambda: "x",
+            lambda: f"dot(p, g) + {c()} * x",
+            lambda: f"norm([x, p[0]] - g, {r.choice(['1', 'inf'])})",
         ]
         return r.choice(shapes)()
 
@@ -81,14 +83,16 @@ class SpecGen:
         r = self.r
         if depth == 0 or r.random() < 0.35:
             if r.random() < 0.12:
-                body = r.choice(["norm(p - h) >= 0.5", "(2 * h)[0] <= 3", "norm(p - h, inf) > 0.25"])
-                return f"(forall h in hs: {body})"
+                body = r.choice(
+                    ["norm(p - h) >= 0.5", "(2 * h)[0] <= 3", "norm(p - h, inf) > 0.25", "p[0] - h[1] < x"]
+                )
+                return f"({r.choice(['forall', 'forall', 'exists'])} h in hs: {body})"
             return self.atom()
-        conn = r.choice(["and", "or", "or", "->"])
+        conn = r.choice(["and", "or", "or", "->", "<->"])
         a, b = self.formula(depth - 1), self.formula(depth - 1)
         if r.random() < 0.1:
-            return f"not ({a} {conn} {b})"
-        return f"({a}) {conn} ({b})"
+            return f"(not (({a}) {conn} ({b})))"
+        return f"(({a}) {conn} ({b}))"
 
     def domain(self) -> str:
         r = self.r
@@ -105,7 +109,7 @@ class SpecGen:
             "object g : vec2\nobject k : real\nobjects hs : vec2[*]\n"
             f"constraint c : {self.formula(2)}\n"
         )
-        hs = [[_num(r), _num(r)] for _ in range(r.randint(0, 2))]
+        hs = [[_num(r), _num(r)] for _ in range(r.randint(0, 3))]
         if hs and r.random() < 0.1:
             hs[-1][r.randint(0, 1)] = math.nan
         objects: dict[str, object] = {"g": [_num(r), _num(r)], "k": _num(r), "hs": hs}
