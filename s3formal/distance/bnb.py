@@ -8,8 +8,9 @@ strict rows), and its polytope's nearest point ``x`` decides what happens next:
 
 * every pending subformula holds at ``x``, with each atom that witnesses it either committed or holding
   with slack: ``x`` is the nearest point of the node's set, and the node is a leaf of value ``d(x)``;
-* else a violated pending subformula is expanded: an atom is committed (one child), an ``and`` is opened
-  in place, an ``or`` gives one child per alternative.
+* else the first pending subformula that fails at ``x`` (or holds only through an atom on its boundary) is
+  expanded: an atom is committed (one child), an ``and`` is opened in place, an ``or`` gives one child per
+  alternative. The children's sets cover the node's set.
 
 Nodes are taken best first (smallest lower bound), so the first leaf taken is the global optimum: every
 other open node has a lower bound at least as large. Disjuncts are never listed, so there is no cliff in
@@ -176,19 +177,17 @@ class _Search:
             member[list(committed)] = True
             sat = sat | member  # the committed atoms: x is in the closure of their (nonempty) set
             slack = slack | member
+            # the first pending subformula that fails at x, or holds only through an atom on its boundary
+            # (points of the node's set near x may fail it): that one is expanded, which keeps every
+            # point of the node's set in some child
             violated = None
-            witnesses: list[int] = []
             for i, t in enumerate(pending):
-                if not _witness(t, sat, slack, witnesses):
+                witnesses: list[int] = []
+                if not _witness(t, sat, slack, witnesses) or not all(slack[j] for j in witnesses):
                     violated = i
                     break
-            if violated is None:
-                tight = frozenset(witnesses) - committed
-                tight = frozenset(i for i in tight if not slack[i])
-                if not tight:
-                    return d, (-math.inf if self.failed else d)
-                self._push(heap, counter, committed | tight, pending)
-                continue
+            if violated is None:  # x is the nearest point of the node's set
+                return d, (-math.inf if self.failed else d)
             phi = pending[violated]
             rest = pending[:violated] + pending[violated + 1 :]
             if phi.kind == "false":

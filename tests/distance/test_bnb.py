@@ -103,3 +103,22 @@ def test_shapes_cut_by_the_box(text: str, state: list[float], want: float) -> No
     r = DistanceEvaluator(parse_spec(text)).distance(torch.tensor([state], dtype=F64))
     assert bool(r.exact[0])
     assert float(r.distance[0]) == pytest.approx(want, abs=1e-9)
+
+
+def test_a_witness_on_its_boundary_is_branched_on_not_committed() -> None:
+    """``x >= x`` holds at every point, on its boundary: the search must not narrow the node to it (which
+    lost the whole set once, reporting ``inf`` as exact). Here: p in the box around h and x <= p[0] - 0.75."""
+    text = (
+        "state x = obs[0]\nstate p = obs[1:3]\nobjects hs : vec2[*]\n"
+        "constraint c : ((forall h in hs: norm(p - h, inf) > 0.25) <-> (x < x))"
+        " and ((exists h in hs: p[0] - h[1] < x) <-> (([1, 1] + p)[1] <= 0.375))\n"
+    )
+    de = DistanceEvaluator(parse_spec(text))
+    r = de.distance(torch.tensor([[1.375, 2.75, -2.5]], dtype=F64), {"hs": [[-0.75, 0.75]]})
+    # nearest: p = (-0.5, 0.5), x = p[0] - 0.75 = -1.25 (the segment x - p[0] <= -0.75 meets the box corner)
+    assert bool(r.exact[0])
+    s = np.array([1.375, 2.75, -2.5])
+    a = np.array([[1.0, -1.0, 0.0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    b = np.array([-0.75, -0.5, 1.0, 1.0, -0.5])
+    want, _ = polytope.project(s, a, b, np.zeros(5, dtype=bool))
+    assert float(r.distance[0]) == pytest.approx(want, abs=1e-9)
