@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from s3formal.distance import bnb
+from s3formal.distance import bnb, polytope
 from s3formal.distance.batching import rows_of, set_sizes
 from s3formal.distance.fast import fast_disjunct
 from s3formal.distance.general import Stages
@@ -184,6 +184,8 @@ class DistanceEvaluator:
             closed = fast_disjunct(s, t.lo, t.hi, mine)
             if closed is not None:
                 ub, lb = closed[0], torch.where(closed[1], closed[0], 0.0)
+            elif mine and all(g is not None and g.kind == "halfspace" for g in mine):
+                ub = lb = self._polytope(mine, t, s)
             else:
                 ub, lb = self._stages.bounds(plan, t, b, s, mine)
             ubs.append(ub)
@@ -193,6 +195,24 @@ class DistanceEvaluator:
         tol = 1e-9 * (1 + ub_all.abs())
         exact = (lb_all >= ub_all - tol) | (torch.isinf(ub_all) & torch.isinf(lb_all))
         return ub_all, exact
+
+    def _polytope(self, geoms: list[Any], t: Target, s: torch.Tensor) -> torch.Tensor:
+        """The exact distance to a disjunct of halfspaces (with the box), state by state."""
+        w = torch.stack([g.w for g in geoms], dim=1).numpy()
+        c = torch.stack([g.c for g in geoms], dim=1).numpy()
+        strict = np.array([g.strict for g in geoms], dtype=bool)
+        lo, hi = t.lo.numpy(), t.hi.numpy()
+        eye = np.eye(len(lo))
+        box_a = np.vstack([eye[np.isfinite(hi)], -eye[np.isfinite(lo)]])
+        box_b = np.concatenate([hi[np.isfinite(hi)], -lo[np.isfinite(lo)]])
+        flags = np.concatenate([strict, np.zeros(len(box_b), dtype=bool)])
+        s_np = s.numpy()
+        out = torch.empty(s.shape[0], dtype=self.dtype)
+        for r in range(s.shape[0]):
+            a = np.vstack([w[r], box_a])
+            b = np.concatenate([-c[r], box_b])
+            out[r] = polytope.project(s_np[r], a, b, flags)[0]
+        return out
 
     def _branch_and_bound(
         self, gp: GroupPlan, t: Target, s: torch.Tensor, geoms: list[Any]

@@ -102,6 +102,22 @@ def _split_binop(e: ir.BinOp) -> tuple[str, list[ir.Expr]] | None:
     return None
 
 
+def _nonnegative(e: ir.Expr) -> bool:
+    return isinstance(e, ir.Call) and e.func in ("norm", "abs")
+
+
+def _sign_decides(lo: ir.Expr, hi: ir.Expr, op: str) -> bool | None:
+    """A norm or abs compared with a number its sign decides: ``norm(v) >= -1`` is true, ``abs(e) < 0``
+    false (None otherwise)."""
+    strict = op == "<"
+    num_hi, num_lo = _number(hi), _number(lo)
+    if _nonnegative(lo) and num_hi is not None and (num_hi.value < 0 or (strict and num_hi.value == 0)):
+        return False  # |e| <= negative
+    if _nonnegative(hi) and num_lo is not None and (num_lo.value < 0 or (not strict and num_lo.value == 0)):
+        return True  # negative <= |e|
+    return None
+
+
 def _number(e: ir.Expr) -> ir.Num | None:
     """``e`` as a number when it is one, possibly negated."""
     if isinstance(e, ir.Num):
@@ -149,6 +165,9 @@ def lift_atom(a: ir.Compare, budget: list[int]) -> ir.Formula:
     connectives (``budget[0]``: how many more atoms may be produced)."""
     lo, hi = a.args if a.ops[0] in ("<", "<=") else (a.args[1], a.args[0])
     op = "<" if a.ops[0] in ("<", ">") else "<="
+    trivial = _sign_decides(lo, hi, op)
+    if trivial is not None:
+        return ir.BoolConst(trivial)
     powered = _power_atom(lo, hi, op)
     if powered is not None:
         return lift_atom(powered, budget) if isinstance(powered, ir.Compare) else powered

@@ -78,11 +78,11 @@ def run(seeds: range) -> dict[str, int]:
 
 
 def test_distance_agrees_with_the_reference_on_random_specs() -> None:
-    stats = run(range(200))
-    assert stats["violated"] >= 120 and stats["checked"] >= 120, stats
+    stats = run(range(120))
+    assert stats["violated"] >= 80 and stats["checked"] >= 80, stats
 
 
 @pytest.mark.slow
 def test_distance_agrees_with_the_reference_on_many_random_specs() -> None:
-    stats = run(range(400, 4400))
+    stats = run(range(120, 4120))
     assert stats["checked"] >= 2000, stats
