@@ -15,7 +15,8 @@ strict rows), and its polytope's nearest point ``x`` decides what happens next:
 Nodes are taken best first (smallest lower bound), so the first leaf taken is the global optimum: every
 other open node has a lower bound at least as large. Disjuncts are never listed, so there is no cliff in
 their number: only the nodes the search reaches are built. A node budget bounds the work per state; when it
-runs out, the best leaf found so far (or ``inf``) is reported as an upper bound, not exact.
+runs out, a dive from the best open node (always to the nearest child) gives an upper bound (or ``inf``),
+reported as not exact.
 """
 
 from __future__ import annotations
@@ -53,6 +54,10 @@ def build_tree(f: ir.Formula, index: dict[ir.Compare, int]) -> Tree:
         return Tree("atom", index.setdefault(key, len(index)))
     assert isinstance(f, ir.And | ir.Or)
     return Tree("and" if isinstance(f, ir.And) else "or", args=tuple(build_tree(a, index) for a in f.args))
+
+
+_Node = tuple[float, int, frozenset[int], tuple["Tree", ...]]
+"""(lower bound, tie-breaker, committed atoms, pending subformulas)."""
 
 
 @dataclass(frozen=True)
@@ -124,6 +129,7 @@ class _Search:
         self.box_b = np.array(box_b)
         self.nodes = 0
         self.failed = False
+        self.counter = itertools.count()
 
     def solve(self, committed: frozenset[int]) -> tuple[float, np.ndarray | None]:
         hit = self.cache.get(committed)
@@ -150,70 +156,76 @@ class _Search:
 
     def run(self, budget: int) -> tuple[float, float]:
         """(upper bound, lower bound) of the distance."""
-        counter = itertools.count()
-        start = frozenset[int]()
-        d0, x0 = self.solve(start)
-        heap: list[tuple[float, int, frozenset[int], tuple[Tree, ...]]] = []
-        if x0 is not None:
-            heap.append((d0, next(counter), start, (self.tree,)))
+        d0, x0 = self.solve(frozenset())
+        heap: list[_Node] = [(d0, next(self.counter), frozenset(), (self.tree,))] if x0 is not None else []
         seen: set[tuple[frozenset[int], tuple[int, ...]]] = set()
         while heap:
-            if self.nodes > budget:
-                return math.inf, heap[0][0]
-            d, _, committed, pending = heapq.heappop(heap)
-            key = (committed, tuple(sorted(id(t) for t in pending)))
+            if self.nodes > budget:  # out of budget: a dive from the best open node for an upper bound
+                return self._dive(heap[0]), heap[0][0]
+            node = heapq.heappop(heap)
+            key = (node[2], tuple(sorted(id(t) for t in node[3])))
             if key in seen:
                 continue
             seen.add(key)
-            _, x = self.solve(committed)
-            assert x is not None
-            v = self.p.values(x)
-            scale = TIGHT * (
-                1 + np.abs(self.p.c) + np.abs(self.p.w).sum(-1) * float(np.abs(x).max(initial=0))
-            )
-            sat = np.where(self.p.strict, v < 0, v <= scale)
-            slack = v < -scale
-            member = np.zeros_like(sat)
-            member[list(committed)] = True
-            sat = sat | member  # the committed atoms: x is in the closure of their (nonempty) set
-            slack = slack | member
-            # the first pending subformula that fails at x, or holds only through an atom on its boundary
-            # (points of the node's set near x may fail it): that one is expanded, which keeps every
-            # point of the node's set in some child
-            violated = None
-            for i, t in enumerate(pending):
-                witnesses: list[int] = []
-                if not _witness(t, sat, slack, witnesses) or not all(slack[j] for j in witnesses):
-                    violated = i
-                    break
-            if violated is None:  # x is the nearest point of the node's set
-                return d, (-math.inf if self.failed else d)
-            phi = pending[violated]
-            rest = pending[:violated] + pending[violated + 1 :]
-            if phi.kind == "false":
-                continue
-            if phi.kind == "atom":
-                self._push(heap, counter, committed | {phi.atom}, rest)
-            elif phi.kind == "and":
-                heapq.heappush(heap, (d, next(counter), committed, rest + phi.args))
-            else:
-                for alt in phi.args:
-                    if alt.kind == "atom":
-                        self._push(heap, counter, committed | {alt.atom}, rest)
-                    else:
-                        heapq.heappush(heap, (d, next(counter), committed, rest + (alt,)))
+            children = self._expand(node)
+            if children is None:  # a leaf, taken best first: the optimum
+                return node[0], (-math.inf if self.failed else node[0])
+            for child in children:
+                heapq.heappush(heap, child)
         return math.inf, (-math.inf if self.failed else math.inf)
 
-    def _push(
-        self,
-        heap: list[tuple[float, int, frozenset[int], tuple[Tree, ...]]],
-        counter: itertools.count[int],
-        committed: frozenset[int],
-        pending: tuple[Tree, ...],
-    ) -> None:
-        d, x = self.solve(committed)
-        if x is not None:
-            heapq.heappush(heap, (d, next(counter), committed, pending))
+    def _expand(self, node: _Node) -> list[_Node] | None:
+        """The children of a node (their sets cover its set), or None when it is a leaf."""
+        d, _, committed, pending = node
+        _, x = self.solve(committed)
+        assert x is not None
+        v = self.p.values(x)
+        scale = TIGHT * (1 + np.abs(self.p.c) + np.abs(self.p.w).sum(-1) * float(np.abs(x).max(initial=0)))
+        member = np.zeros(len(v), dtype=bool)
+        member[list(committed)] = True
+        # the committed atoms: x is in the closure of their (nonempty) set
+        sat = np.where(self.p.strict, v < 0, v <= scale) | member
+        slack = (v < -scale) | member
+        # the first pending subformula that fails at x, or holds only through an atom on its boundary
+        # (points of the node's set near x may fail it): that one is expanded, which keeps every
+        # point of the node's set in some child
+        violated = None
+        for i, t in enumerate(pending):
+            witnesses: list[int] = []
+            if not _witness(t, sat, slack, witnesses) or not all(slack[j] for j in witnesses):
+                violated = i
+                break
+        if violated is None:  # x is the nearest point of the node's set
+            return None
+        phi = pending[violated]
+        rest = pending[:violated] + pending[violated + 1 :]
+        if phi.kind == "false":
+            return []
+        if phi.kind == "and":
+            return [(d, next(self.counter), committed, rest + phi.args)]
+        alternatives = (phi,) if phi.kind == "atom" else phi.args
+        out: list[_Node] = []
+        for alt in alternatives:
+            if alt.kind == "atom":
+                grown = committed | {alt.atom}
+                d_alt, x_alt = self.solve(grown)
+                if x_alt is not None:
+                    out.append((d_alt, next(self.counter), grown, rest))
+            else:
+                out.append((d, next(self.counter), committed, rest + (alt,)))
+        return out
+
+    def _dive(self, node: _Node, steps: int = 200) -> float:
+        """Down from ``node``, always to the nearest child: the distance of the leaf reached (a point of
+        the set: an upper bound), or inf."""
+        for _ in range(steps):
+            children = self._expand(node)
+            if children is None:
+                return node[0]
+            if not children:
+                return math.inf
+            node = min(children)
+        return math.inf
 
 
 def distance(tree: Tree, p: Problem, budget: int = NODE_BUDGET) -> tuple[float, float, bool]:

@@ -122,3 +122,17 @@ def test_a_witness_on_its_boundary_is_branched_on_not_committed() -> None:
     b = np.array([-0.75, -0.5, 1.0, 1.0, -0.5])
     want, _ = polytope.project(s, a, b, np.zeros(5, dtype=bool))
     assert float(r.distance[0]) == pytest.approx(want, abs=1e-9)
+
+
+def test_out_of_budget_the_search_still_bounds_the_distance() -> None:
+    """With no node budget the search dives from its root: a finite upper bound, not marked exact."""
+    rng = np.random.default_rng(4)
+    obst = rng.uniform(-1, 1, size=(5, 3))
+    obs = torch.tensor(np.concatenate([np.zeros((3, 1)), obst[[0, 1, 2]] + 0.05], axis=1), dtype=F64)
+    de = DistanceEvaluator(load_spec(ROOT / "specs" / "examples" / "obstacles3d.s3"))
+    full = de.distance(obs, {"obst": obst.tolist()}, per_constraint=False)
+    de.node_budget = 0
+    dive = de.distance(obs, {"obst": obst.tolist()}, per_constraint=False)
+    assert bool(full.exact.all()) and not bool(dive.exact.any())
+    assert bool(torch.isfinite(dive.distance).all())
+    assert bool((dive.distance >= full.distance - 1e-12).all())
