@@ -94,14 +94,24 @@ class Stages:
             # satisfies the other atoms too, it is the answer
             sub, s2 = rows_of(b, rest, self.spec, None), s[rest]
             layout = layout_values(part, sub)
-            if all(np.isfinite(v).all() for v in layout.values()):
-                d_np, x_np = part.solve_points(s2.detach().numpy().astype(np.float64), layout)
+            try:
+                solved = (
+                    part.solve_certified(s2.detach().numpy().astype(np.float64), layout)
+                    if all(np.isfinite(v).all() for v in layout.values())
+                    else None
+                )
+            except SolverError as err:  # reported; these rows keep the other stages' bounds
+                self.warnings.append(f"{err}; reporting a verified upper bound instead")
+                solved = None
+            if solved is not None:
+                d_np, x_np, tight = solved
                 d_c = torch.as_tensor(d_np, dtype=self.dtype)
                 x_c = torch.as_tensor(x_np, dtype=self.dtype)
                 ok = self._feasible(plan, t, sub, x_c)
                 x_safe = torch.where(torch.isnan(x_c), s2, x_c)
                 m = torch.broadcast_to(part_margin(plan, sub, t, x_safe), (len(rest),))
                 accurate = (m >= -SOLVER_TOL * (1 + x_safe.abs().amax(-1))) | torch.isinf(d_c)
+                accurate &= torch.as_tensor(tight)
                 lb[rest] = torch.where(accurate, torch.maximum(lb[rest], d_c), lb[rest])
                 ub[rest] = torch.where(ok, torch.minimum(ub[rest], d_c), ub[rest])
         general = any(g is None for g in geoms)
@@ -330,10 +340,10 @@ class Stages:
         best = torch.full((b.size,), math.inf, dtype=self.dtype)
         point = torch.full_like(s, math.nan)
         lo, hi = t.box(self.dtype)
-        # a point on the boundary of a strict atom is not in its set, which may be just beyond it: each
-        # candidate is also tried a little further on (non-strict atoms accept rounding, VERIFY_TOL)
-        if t.strict and cands:
-            cands = cands + [nudged(s, torch.where(torch.isnan(c), s, c)) for c in cands]
+        # a point on a boundary may miss the set by rounding, and a point on a strict atom's boundary is
+        # not in its set, which may be just beyond it: each candidate is taken a little further on
+        # (about 2e-11 relative: far inside the exactness tolerance)
+        cands = [torch.where(torch.isnan(c), c, nudged(s, torch.where(torch.isnan(c), s, c))) for c in cands]
         per_call = max(1, VERIFY_ROWS // max(b.size, 1))
         for start in range(0, len(cands), per_call):
             chunk = torch.stack(cands[start : start + per_call])  # (k, B, n)

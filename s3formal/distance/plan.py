@@ -14,7 +14,7 @@ from s3formal.distance.atoms import AffineReader, AtomShape, Geom, classify, con
 from s3formal.distance.bnb import Tree, build_tree
 from s3formal.distance.convex import ConvexDisjunct, NotConvex
 from s3formal.distance.lift import lift
-from s3formal.distance.verify import has_strict, tolerant_truth
+from s3formal.distance.verify import exact_truth, has_strict
 from s3formal.eval.compiler import FormulaCompiler
 from s3formal.eval.inputs import Batch
 from s3formal.lang import ir
@@ -65,7 +65,7 @@ class Target:
         self.hi = torch.tensor([hi for _, hi in self.bounds], dtype=dtype)
         self.reader = AffineReader(self.cols, dtype)
         # candidates are verified against the whole formula, quantifiers vectorised (one pass for all atoms)
-        self.truth_fn = tolerant_truth(formula, dtype)
+        self.truth_fn = exact_truth(formula, dtype)
         self.strict = has_strict(formula)
         self.margin_fn = FormulaCompiler(dtype).margin(formula)
         self.sets = list(spec.sets)
@@ -184,7 +184,7 @@ class DisjunctPlan:
             ir.And(tuple(atoms)) if len(atoms) > 1 else (atoms[0] if atoms else ir.BoolConst(True))
         )
         self.margin_fn: Callable[[Batch], torch.Tensor] = FormulaCompiler(target.dtype).margin(conj)
-        self.truth_fn: Callable[[Batch], torch.Tensor] = tolerant_truth(conj, target.dtype)
+        self.truth_fn: Callable[[Batch], torch.Tensor] = exact_truth(conj, target.dtype)
         self.strict = any(sh.strict for sh in self.shapes)
         self.fast_cache: dict[str, Any] = {}  # the merged box of a disjunct of static coordinate bounds
         self.recognised_convex = all(sh.kind in ("halfspace", "ball") for sh in self.shapes)

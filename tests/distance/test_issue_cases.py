@@ -137,3 +137,24 @@ def test_the_conjunction_is_never_nearer_than_a_conjunct() -> None:
     inside = (obs.abs() <= dom).all(-1)
     want = torch.linalg.vector_norm(obs - torch.maximum(torch.minimum(obs, hi), lo), dim=-1)
     assert torch.allclose(r.distance[inside], want[inside], atol=1e-12, rtol=0)
+
+
+def test_an_empty_set_is_not_reached_through_a_tolerance() -> None:
+    """``x > x * p[0]`` and ``x * p[0] >= x`` cannot both hold: a verification that accepted a rounding
+    tolerance on the non-strict one found 'satisfying' points in a sliver of width 1e-13 (found by the
+    differential test). The answer is inf."""
+    text = (
+        "state x = obs[0] in [-2.25, 0.625]\nstate p = obs[1:3] in [-2.125, -0.875]\n"
+        "constraint c : not ((x > x * p[0]) -> ((x * p[0] >= x) <-> (([1, 1] + p)[0] > 1.0)))\n"
+    )
+    d, _ = run(text, [[0.25, 1.875, -2.0]])
+    assert float(d.distance[0]) == math.inf
+
+
+def test_solver_failures_in_the_convex_part_are_warnings(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A cvxpy failure on a non-convex disjunct's convex atoms is reported, never raised."""
+    from s3formal.distance import convex as convex_mod
+
+    monkeypatch.setattr(convex_mod, "SOLVERS", ("NOT_A_SOLVER",))
+    d, _ = run("state p = obs[0:2]\nconstraint c : norm(p) <= 1 and p[0] * p[1] >= 0.3", [[2.0, 0.1]])
+    assert d.warnings and not bool(d.exact[0]) and float(d.distance[0]) > 0
