@@ -293,9 +293,11 @@ def test_minibatches_of_an_ordered_epoch_equal_indexed_ones(tmp_path: Path) -> N
             loss, stats = algo.extra_loss(None, idx, None, r)  # type: ignore[arg-type]
             out.append((loss, torch.autograd.grad(loss, params, allow_unused=True), stats))
         (l1, g1, s1), (l2, g2, s2) = out
-        assert torch.equal(l1, l2) and s1.keys() == s2.keys()
+        # equal up to rounding: views and gathered copies may take different matmul kernels (bitwise
+        # equality held alone but not after other tests had changed torch's thread settings)
+        assert torch.allclose(l1, l2, rtol=1e-6, atol=1e-7) and s1.keys() == s2.keys()
         for a, b in zip(g1, g2, strict=True):
-            assert (a is None and b is None) or torch.equal(a, b)
+            assert (a is None and b is None) or torch.allclose(a, b, rtol=1e-5, atol=1e-7)
         violating += int(float(s1["loss/constraint"]) > -1.0)
     assert violating == 4  # every minibatch has violating rows: the subset path was compared too
 
