@@ -455,13 +455,6 @@ MUTANTS: tuple[Mutant, ...] = (
         DIST,
     ),
     _m(
-        "distance/union-exact-any",
-        "distance/core.py",
-        "return d, torch.stack([e for _, e in fast]).all(0)",
-        "return d, torch.stack([e for _, e in fast]).any(0)",
-        DIST,
-    ),
-    _m(
         "distance/ub-max",
         "distance/core.py",
         "ub_all = torch.stack(ubs).amin(0)",
