@@ -625,7 +625,10 @@ def _copy_tree(src_root: Path, dst: Path) -> None:
     ).stdout.split("\n")
     for rel in filter(None, files):
         src = src_root / rel
-        if src.is_file():
+        if src.is_symlink():  # e.g. s3formal/_envdata -> ../envs: kept a link, or the copy loses the data
+            (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.symlink(os.readlink(src), dst / rel)
+        elif src.is_file():
             (dst / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, dst / rel)
 
@@ -638,7 +641,7 @@ def _run(m: Mutant, base: Path, timeout: float) -> tuple[str, float, str]:
         return "stale", 0.0, f"the snippet occurs {original.count(m.old)} times in {m.path}"
     with tempfile.TemporaryDirectory(prefix="s3mut-") as tmp:
         work = Path(tmp)
-        shutil.copytree(base, work, dirs_exist_ok=True)
+        shutil.copytree(base, work, dirs_exist_ok=True, symlinks=True)
         (work / m.path).write_text(original.replace(m.old, m.new), encoding="utf-8")
         env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONDONTWRITEBYTECODE": "1"}
         t0 = time.monotonic()
