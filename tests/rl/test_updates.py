@@ -422,3 +422,106 @@ def test_system3_adaptive_objective_in_closed_form(monkeypatch: pytest.MonkeyPat
         )
         assert torch.allclose(seen[-1][flat_v], expected.float(), atol=1e-5)
         assert algo.term_scale == pytest.approx(lam / (1 + lam))
+
+
+def test_trpo_line_search_backtracks_past_the_kl_bound(monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the accepted steps' KL read 4 times too large (the check runs without gradients, the
+    Fisher-vector products with), the full step (KL about delta by construction, less with the damping)
+    fails the bound: the search must back off (here to ``j = 2``) to a step whose KL, as read, is within
+    delta."""
+    import s3formal.rl.trpo as trpo
+
+    real = trpo.kl_divergence
+
+    def inflated(p: Any, q: Any) -> torch.Tensor:
+        return real(p, q) * (1.0 if torch.is_grad_enabled() else 4.0)
+
+    monkeypatch.setattr(trpo, "kl_divergence", inflated)
+    algo = _algo("trpo", gym.spaces.Discrete(3), cg_iters=50, max_kl=1e-4)
+    buf = _buffer(algo, torch.ones(T * N))
+    stats = trpo_step(algo, buf, buf.flat("advantages"))
+    assert stats["train/line_search_step"] >= 1.0 and stats["train/kl"] <= 1e-4
+
+
+def test_trpo_rejects_a_step_that_does_not_improve(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A search direction that lowers the surrogate (here: conjugate gradient's answer negated) passes the
+    KL bound at every coefficient but improves nothing: no step is accepted and the policy stays."""
+    import s3formal.rl.trpo as trpo
+
+    real = trpo.conjugate_gradient
+    monkeypatch.setattr(trpo, "conjugate_gradient", lambda *a, **k: -real(*a, **k))
+    algo = _algo("trpo", gym.spaces.Discrete(3))
+    buf = _buffer(algo, torch.ones(T * N))
+    theta = torch.cat([p.detach().reshape(-1) for p in _policy_params(algo)]).clone()
+    stats = trpo_step(algo, buf, buf.flat("advantages"))
+    assert stats["train/line_search_step"] == -1.0
+    assert torch.equal(torch.cat([p.detach().reshape(-1) for p in _policy_params(algo)]), theta)
+
+
+def test_system3_on_a2c_trains_its_model() -> None:
+    """A2C's step adds System III's extra loss: the forward model moves by minus its ``beta * L_model``
+    gradient (SGD, lr 1), the policy by A2C's own."""
+    algo = _algo("system3", gym.spaces.Box(-1, 1, (1,)), base="a2c", constraint_weight=0.0)
+    buf = _buffer(algo)
+    algo.process_rollout(buf)
+    algo.compute_advantages(buf)
+    ref = copy.deepcopy(algo)
+    _sgd(algo)
+    before = _params(algo.model)
+    algo.update(buf, None)
+    v = buf.valid.reshape(-1)
+    idx = torch.nonzero(v).flatten()
+    (algo.cfg.model_beta * ref.model.loss_on_inputs(ref._x[idx], ref._target[idx])).backward()
+    _check_step(before, _params(algo.model), ref.model)
+
+
+def test_system3_adaptive_term_is_priced_by_the_multiplier() -> None:
+    """With the adaptive objective the constraint term's weight is ``constraint_weight * lambda / (1 +
+    lambda)``: ``loss = beta L_model + w lambda/(1+lambda) L_constraint``."""
+    algo = _algo("system3", gym.spaces.Box(-1, 1, (1,)), constraint_reward="binary")
+    buf = _buffer(algo)
+    buf.raw_obs[1:, :, 0] += 1.0  # predicted violations, so the score-function term is not zero
+    algo.process_rollout(buf)
+    idx = buf.valid_indices()
+    for scale in (1.0, 0.25):
+        algo.term_scale = scale
+        torch.manual_seed(5)
+        loss, stats = algo.extra_loss(buf, idx)
+        want = (
+            algo.cfg.model_beta * stats["loss/model"]
+            + algo.cfg.constraint_weight * scale * stats["loss/constraint"]
+        )
+        assert torch.allclose(loss.detach(), want, atol=1e-6), scale
+
+
+def test_system3_score_function_term_for_a_solver_reward() -> None:
+    """``Box`` actions with a reward that has no gradient (binary): ``L_c = -E[log pi(a|s) (r_c - mean
+    r_c)]`` on one sample ``a ~ pi``: its gradient raises the log-probability of the better actions."""
+    algo = _algo("system3", gym.spaces.Box(-1, 1, (1,)), constraint_reward="binary")
+    buf = _buffer(algo)
+    algo.process_rollout(buf)
+    idx = buf.valid_indices()
+    torch.manual_seed(7)
+    _, stats = algo.extra_loss(buf, idx)
+    torch.manual_seed(7)
+    dist = algo.ac.dist(algo._x[idx][:, :2])
+    a = dist.sample()
+    with torch.no_grad():
+        pred = algo.model.predict(algo._base[idx], algo.model.inputs(algo._x[idx][:, :2], a))
+        r_c = SPEC.holds(pred.to(SPEC.dtype), {}).float()
+    want = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
+    assert torch.allclose(stats["loss/constraint"], want.detach(), atol=1e-6)
+    assert 0 < float(r_c.mean()) < 1  # both kinds of prediction: the term is not trivially zero
+
+
+def test_system3_model_statistics_skip_the_autoreset_steps() -> None:
+    """The deltas' running mean takes the valid transitions only: the autoreset step's "next state" is the
+    reset observation, a jump the model must not learn."""
+    algo = _algo("system3", gym.spaces.Box(-1, 1, (1,)))
+    buf = _buffer(algo)
+    buf.raw_obs[4, 1] += 100.0  # step 3 of env 1 is the autoreset one (valid = False) in _buffer
+    algo.process_rollout(buf)
+    raw = buf.raw_obs[:-1].reshape(-1, 2)
+    nxt = buf.raw_obs[1:].reshape(-1, 2)
+    v = buf.valid.reshape(-1)
+    assert torch.allclose(algo.model.delta_mean, (nxt - raw)[v].mean(0), atol=1e-5)
