@@ -425,7 +425,10 @@ MUTANTS: tuple[Mutant, ...] = (
         "torch.exp(margin.clamp(max=0) / scale)",
         "torch.exp(-margin.clamp(max=0) / scale)",
     ),
-    # -- the distance engine ---------------------------------------------------------------------------
+    # -- the distance engine (equivalent mutants left out: the closed forms' ``exact`` flags are always
+    # true, so their union's all/any cannot differ; the search's lower bound on a failed solve and
+    # core's ``not failed`` each mark the answer inexact alone; a strict atom read as closed at a
+    # boundary point is still expanded, since only slack atoms witness a leaf)
     _m(
         "distance/box-clip-order",
         "distance/closed.py",
@@ -494,20 +497,6 @@ MUTANTS: tuple[Mutant, ...] = (
         "distance/bnb.py",
         "node = heapq.heappop(heap)",
         "node = heap.pop()",
-        DIST,
-    ),
-    _m(
-        "distance/bnb-leaf-lower-bound",
-        "distance/bnb.py",
-        "return node[0], (-math.inf if self.failed else node[0])",
-        "return node[0], node[0]",
-        DIST,
-    ),
-    _m(
-        "distance/bnb-strict-as-closed",
-        "distance/bnb.py",
-        "sat = np.where(self.p.strict, v < 0, v <= scale) | member",
-        "sat = (v <= scale) | member",
         DIST,
     ),
     # -- the margin compiler ---------------------------------------------------------------------------

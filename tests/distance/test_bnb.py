@@ -136,3 +136,23 @@ def test_out_of_budget_the_search_still_bounds_the_distance() -> None:
     assert bool(full.exact.all()) and not bool(dive.exact.any())
     assert bool(torch.isfinite(dive.distance).all())
     assert bool((dive.distance >= full.distance - 1e-12).all())
+
+
+def test_a_failed_ball_solve_makes_the_answer_inexact(monkeypatch: pytest.MonkeyPatch) -> None:
+    """When the ball solver fails on a node (here: always), that node is dropped, so the search's best leaf
+    is only an upper bound: the distance must not be marked exact. The state sits in an obstacle just under
+    the speed ball's radius: the nearest escape, upwards (0.3), leaves the ball, so its node commits the
+    ball and needs the ball solver (which fails); sideways (0.5) does not."""
+    from s3formal.distance import bnb
+
+    obst = [[0.0, 0.0, 2.2], [-2.5, -2.5, -0.5], [2.5, -2.5, -0.5]]  # 6^3 disjuncts: the branch and bound
+    obs = torch.tensor([[0.0, 0.0, 0.0, 2.4]], dtype=F64)
+    de = DistanceEvaluator(load_spec(ROOT / "specs" / "examples" / "obstacles3d.s3"))
+    good = de.distance(obs, {"obst": obst}, per_constraint=False)
+    assert bool(good.exact.all()) and float(good.distance[0]) == pytest.approx(0.5, abs=1e-9)
+    monkeypatch.setattr(bnb.polytope, "project_with_balls", lambda *a, **k: (math.nan, None))
+    bad = DistanceEvaluator(load_spec(ROOT / "specs" / "examples" / "obstacles3d.s3")).distance(
+        obs, {"obst": obst}, per_constraint=False
+    )
+    assert not bool(bad.exact.any())
+    assert float(bad.distance[0]) >= float(good.distance[0]) - 1e-12  # still a sound upper bound
