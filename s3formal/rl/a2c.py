@@ -3,7 +3,7 @@
 One gradient step per rollout of ``num_steps`` (default 5) steps in ``N`` envs, on all valid transitions:
 
     L = -E[ log pi_theta(a_t | s_t) * A_t ] + vf_coef * 1/2 E[(V(s_t) - R_t)^2] - ent_coef * H[pi(.|s_t)]
-        (+ the algorithm's extra term: System III's lambda * L_c + beta * L_model)
+        (+ an optional extra term: System III's w * L_c + beta * L_model)
 
 with ``A_t`` GAE(gamma, lambda) (standardised over the batch when ``norm_adv``), ``R_t = A_t + V(s_t)``,
 Adam (lr 7e-4, eps 1e-5) and gradient-norm clipping at ``max_grad_norm`` (per parameter group, as in
@@ -15,15 +15,18 @@ from __future__ import annotations
 
 import torch
 
-from s3formal.rl.base import Algorithm, standardise
+from s3formal.rl.base import Algorithm, ExtraLoss, standardised_advantages
 from s3formal.rl.buffer import RolloutBuffer
 
 __all__ = ["A2C", "a2c_update"]
 
 
-def a2c_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
+def a2c_update(
+    algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor, extra: ExtraLoss | None = None
+) -> dict[str, float]:
     """One gradient step on the flat ``advantages`` (``(T * N,)``, already standardised), valid entries
-    only; with a cost critic, its value loss is added as for the reward critic."""
+    only; with a cost critic, its value loss is added as for the reward critic; ``extra``: a further loss
+    term (System III's, signal.py)."""
     cfg = algo.cfg
     idx = buf.valid_indices()
     obs, actions = buf.flat("obs")[idx], buf.flat("actions")[idx]
@@ -32,8 +35,11 @@ def a2c_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
     pg_loss = -(dist.log_prob(actions) * adv).mean()  # the policy-gradient estimator E[grad log pi * A]
     v_loss = 0.5 * (algo.ac.value(obs) - ret).square().mean()
     entropy = dist.entropy().mean()
-    extra, stats = algo.extra_loss(buf, idx, dist)
-    loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy + extra
+    loss = pg_loss + cfg.vf_coef * v_loss - cfg.ent_coef * entropy
+    stats: dict[str, torch.Tensor] = {}
+    if extra is not None:
+        extra_loss, stats = extra(idx, dist)  # one step: no epoch order to gather
+        loss = loss + extra_loss
     if algo.cost_critic is not None:
         cv_loss = 0.5 * (algo.cost_critic(obs) - buf.flat("cost_returns")[idx]).square().mean()
         loss = loss + cfg.vf_coef * cv_loss
@@ -51,9 +57,4 @@ def a2c_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
 
 class A2C(Algorithm):
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
-        adv = buf.flat("advantages")
-        if self.cfg.norm_adv:
-            v = buf.valid_indices()
-            adv = adv.clone()
-            adv[v] = standardise(adv[v])
-        return a2c_update(self, buf, adv)
+        return a2c_update(self, buf, standardised_advantages(self.cfg, buf))

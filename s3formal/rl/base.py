@@ -7,12 +7,16 @@ compiled spec; the runner (:mod:`s3formal.rl.train`) calls, per update::
     stats = algo.process_rollout(buf)                    # System III: r = r_e + r_c on predicted states
     algo.compute_advantages(buf)                         # GAE for the reward and the cost channel
     stats |= algo.update(buf, mean_episode_cost)         # the method's own update (ppo.py, trpo.py, ...)
+
+The run's look-ahead filter, when it has one, is built by the runner (filters.py) and handed in as
+``algo.filter`` (an :class:`ActionSelector`); an update that adds a loss term to every minibatch (System III)
+passes an :class:`ExtraLoss` to PPO's or A2C's update function.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -20,21 +24,71 @@ import torch
 from torch import nn
 from torch.distributions import Distribution
 
-from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.gae import gae
 from s3formal.rl.lagrange import Lagrange, Multiplier, PIDLagrange, penalised_advantage
-from s3formal.rl.lookahead import ActionFilter, FilterStats, GridShield, grid_models, select_actions
 from s3formal.rl.nets import ActorCritic, Critic
-from s3formal.rl.safety_layer import SafetyLayer
 
-__all__ = ["Algorithm", "CostLimited", "lagrangian_advantage", "make_multiplier", "standardise"]
+__all__ = [
+    "ActionSelector",
+    "Algorithm",
+    "CostLimited",
+    "ExtraLoss",
+    "lagrangian_advantage",
+    "make_multiplier",
+    "standardise",
+    "standardised_advantages",
+]
+
+
+class ActionSelector(Protocol):
+    """A look-ahead filter (lookahead.py, safety_layer.py): the actions of ``N`` envs chosen with the policy's
+    distribution ``dist``, their raw and normalised observations and the vector env's layouts; ``stats``
+    counts the steps and interventions (``pop`` gives the rates to log)."""
+
+    name: str
+
+    @property
+    def stats(self) -> Any: ...
+
+    def select(
+        self,
+        dist: Distribution,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        layout: Mapping[str, Any],
+        deterministic: bool = False,
+    ) -> torch.Tensor: ...
+
+
+class ExtraLoss(Protocol):
+    """A further loss term on every minibatch of PPO's and A2C's updates (System III's
+    ``w L_constraint + beta L_model``, signal.py): ``order(perm)`` once per epoch, with the epoch's order of
+    the flat transitions; then ``loss(idx, dist, rows)`` per minibatch of the valid transitions ``idx``
+    (``perm[rows]`` when ``rows`` is given), ``dist`` the policy's distribution on them. The statistics are
+    0-d tensors; the caller converts those of its last call (no sync per minibatch)."""
+
+    def order(self, perm: torch.Tensor) -> None: ...
+
+    def __call__(
+        self, idx: torch.Tensor, dist: Distribution, rows: slice | None = None
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]: ...
 
 
 def standardise(x: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
     return (x - x.mean()) / (x.std(unbiased=False) + eps) if x.numel() > 1 else x - x.mean()
+
+
+def standardised_advantages(cfg: TrainConfig, buf: RolloutBuffer) -> torch.Tensor:
+    """The flat reward advantages, standardised over the valid entries when ``cfg.norm_adv``."""
+    adv = buf.flat("advantages")
+    if cfg.norm_adv:
+        v = buf.valid_indices()
+        adv = adv.clone()
+        adv[v] = standardise(adv[v])
+    return adv
 
 
 def lagrangian_advantage(
@@ -43,7 +97,7 @@ def lagrangian_advantage(
     """The flat penalised advantage ``(A^R - lambda A^C) / (1 + lambda)``. With ``norm_adv``, ``A^R`` is
     standardised over the valid entries first, and ``A^C`` centred and divided by its own standard
     deviation over the batch (OmniSafe's PPO-Lag and TRPO-Lag), or by ``cost_scale`` when given (System III:
-    the running deviation over the whole run, see ``System3Mixin.cost_scale``)."""
+    the running deviation over the whole run, see ``System3.cost_scale``)."""
     adv_r, adv_c = buf.flat("advantages").clone(), buf.flat("cost_advantages").clone()
     if algo.cfg.norm_adv:
         v = buf.valid_indices()
@@ -64,46 +118,43 @@ def make_multiplier(cfg: TrainConfig, limit: float | None = None, beta2: float =
 
 
 class Algorithm:
-    """Actor-critic state shared by every method; subclasses implement :meth:`update`."""
+    """Actor-critic state shared by every method; subclasses implement :meth:`update`. ``cost_critic``:
+    whether the method fits a cost critic ``V_C`` (default: the class's ``uses_cost_critic``)."""
 
     uses_cost_critic = False
 
     def __init__(
-        self, cfg: TrainConfig, obs_space: gym.Space, action_space: gym.Space, spec: CompiledSpec
+        self,
+        cfg: TrainConfig,
+        obs_space: gym.Space,
+        action_space: gym.Space,
+        spec: CompiledSpec,
+        cost_critic: bool | None = None,
     ) -> None:
         self.cfg, self.spec = cfg, spec
         self.obs_space, self.action_space = obs_space, action_space
         self.ac = ActorCritic(obs_space, action_space, cfg.hidden)
         obs_dim = int(obs_space.shape[0])  # type: ignore[index]
-        self.cost_critic: Critic | None = Critic(obs_dim, cfg.hidden) if self.uses_cost_critic else None
-        self.extra = nn.ModuleDict()  # further trainable modules (System III's forward model)
-        self.filter: ActionFilter | SafetyLayer | None = None  # set by attach_filter
-        self.filter_stats = FilterStats()
-        self.obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None  # raw -> the policy's input
-        self.build()
+        with_cost = self.uses_cost_critic if cost_critic is None else cost_critic
+        self.cost_critic: Critic | None = Critic(obs_dim, cfg.hidden) if with_cost else None
+        self.filter: ActionSelector | None = None  # the run's look-ahead filter (filters.make_filter)
+        self.optimizer = self.make_optimizer()
 
-    def attach_filter(
-        self, envs: list[Any], obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None
-    ) -> None:
-        """Build and keep the look-ahead filter of ``cfg.lookahead`` for ``envs``; ``obs_norm`` is the run's
-        observation normaliser (a multi-step model look-ahead feeds its predictions through it)."""
-        self.obs_norm = obs_norm
-        self.filter = self.make_filter(envs)
-
-    def build(self) -> None:
-        """Create the optimiser (after subclasses have added their modules): one Adam whose parameter
-        groups each have their own learning rate and gradient-norm bound (:meth:`param_groups`)."""
+    def make_optimizer(self) -> torch.optim.Optimizer:
+        """One Adam whose parameter groups each have their own learning rate and gradient-norm bound
+        (:meth:`param_groups`); it needs only the networks made above (TRPO's critics-only Adam overrides
+        it)."""
         groups = self.param_groups()
         for g in groups:
-            g["base_lr"] = g["lr"]  # set_lr scales every group's own rate
+            g["base_lr"] = g["lr"]  # scale_lr scales every group's own rate
         # fused: one kernel over every parameter tensor; on CPU "foreach" still dispatches about ten ops per
         # tensor and step (290 us against 100 us per step for PPO + System III's 19 tensors here)
-        self.optimizer = torch.optim.Adam(groups, lr=groups[0]["lr"], eps=1e-5, fused=True)
+        return torch.optim.Adam(groups, lr=groups[0]["lr"], eps=1e-5, fused=True)
 
     def param_groups(self) -> list[dict[str, Any]]:
         """The optimiser's groups, each clipped on its own at ``max_grad_norm``: the policy with its reward
         critic (as CleanRL's PPO), then the cost critic when there is one (as OmniSafe's Lagrangian methods,
-        which give it its own optimiser); subclasses add theirs (System III's forward model)."""
+        which give it its own optimiser). Further modules join with :meth:`add_param_group`."""
         cfg = self.cfg
         assert cfg.lr is not None
         groups = [{"params": list(self.ac.parameters()), "lr": cfg.lr, "max_grad_norm": cfg.max_grad_norm}]
@@ -114,6 +165,11 @@ class Algorithm:
                 {"params": params, "lr": cfg.lr, "max_grad_norm": cfg.max_grad_norm, "name": "cost"}
             )
         return groups
+
+    def add_param_group(self, group: dict[str, Any]) -> None:
+        """Add a module's group (``params``, ``lr``, ``max_grad_norm``, ``name``) to the optimiser: System
+        III's forward model, with its own learning rate and gradient clip."""
+        self.optimizer.add_param_group({**group, "base_lr": group["lr"]})
 
     def clip_gradients(self) -> None:
         """Clip the gradient norm of each parameter group at the group's own bound, so that one group's
@@ -130,38 +186,13 @@ class Algorithm:
         their log-probs are the policy's."""
         if self.filter is not None and raw is not None and layout is not None:
             d = self.ac.dist(obs)
-            a = self.filtered(d, obs, raw, layout, deterministic=False)
+            a = self.filter.select(d, raw, obs, layout, False)
             logp = d.log_prob(a)
         else:
             a, logp = self.ac.act(obs)
         v = self.ac.value(obs)
         cv = self.cost_critic(obs) if self.cost_critic is not None else torch.zeros_like(v)
         return a, logp, v, cv
-
-    def filtered(
-        self,
-        dist: Distribution,
-        obs: torch.Tensor,
-        raw: torch.Tensor,
-        layout: Mapping[str, Any],
-        deterministic: bool = False,
-    ) -> torch.Tensor:
-        """The look-ahead filter's choice among the policy's candidate actions, or the safety layer's
-        correction of the policy's proposal (``lookahead = "project"``)."""
-        assert self.filter is not None
-        if isinstance(self.filter, SafetyLayer):
-            return self.filter.select(dist, raw, obs, layout, deterministic, self.filter_stats)
-        return select_actions(
-            self.filter,
-            dist,
-            self.action_space,
-            raw,
-            obs,
-            layout,
-            self.cfg.lookahead_samples,
-            deterministic,
-            self.filter_stats,
-        )
 
     def policy_actions(
         self,
@@ -174,24 +205,20 @@ class Algorithm:
         """The actions of a trained agent (evaluation): the policy's mode, or its sample, through the
         look-ahead filter when the run has one, ``use_filter`` and the raw observations and layouts."""
         if use_filter and self.filter is not None and raw is not None and layout is not None:
-            return self.filtered(self.ac.dist(obs), obs, raw, layout, deterministic)
+            return self.filter.select(self.ac.dist(obs), raw, obs, layout, deterministic)
         return self.ac.act(obs, deterministic)[0]
 
-    def make_filter(self, envs: list[Any]) -> ActionFilter | SafetyLayer | None:
-        """The run's look-ahead filter (``cfg.lookahead``) for ``envs`` (the gymnasium envs it acts in)."""
-        if self.cfg.lookahead == "exact":
-            return GridShield(self.spec, grid_models(envs))
-        if self.cfg.lookahead in ("model", "project"):
-            raise ConfigError(
-                f"lookahead: {self.cfg.lookahead!r} needs System III's forward model (method = system3)"
-            )
-        return None
+    def filter_stats(self) -> dict[str, float]:
+        """The look-ahead filter's rates since the last call (none without a filter)."""
+        return self.filter.stats.pop() if self.filter is not None else {}
 
     def to_env(self, actions: torch.Tensor) -> np.ndarray:
         return self.ac.env_actions(actions)
 
     # -- per rollout ----------------------------------------------------------------------------------
     def process_rollout(self, buf: RolloutBuffer) -> dict[str, float]:
+        """Rewrite the rollout's training signal before the advantages (System III: ``r_c``); by default
+        nothing."""
         return {}
 
     def compute_advantages(self, buf: RolloutBuffer) -> None:
@@ -208,20 +235,6 @@ class Algorithm:
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
         raise NotImplementedError
 
-    def order_rows(self, perm: torch.Tensor) -> None:
-        """The update's next minibatches are consecutive slices of the flat transitions ``perm`` (an
-        epoch): :meth:`extra_loss` may gather its per-transition data in that order once (System III)."""
-
-    def extra_loss(
-        self, buf: RolloutBuffer, idx: torch.Tensor, dist: Any = None, rows: slice | None = None
-    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """A further loss term on the flat transitions ``idx`` (valid ones: the callers draw them from
-        ``buf.valid_indices()``), added to the update's loss (System III); ``dist`` is the policy's
-        distribution on ``obs[idx]`` when the caller has it (else recomputed); ``rows``, when given, says that
-        ``idx`` is ``perm[rows]`` of the last :meth:`order_rows`. The statistics are 0-d tensors; the caller
-        converts those of its last call (no sync per minibatch)."""
-        return torch.zeros(()), {}
-
     def scale_lr(self, fraction: float) -> None:
         """Set every group's learning rate to ``fraction`` of its configured one (linear annealing)."""
         for group in self.optimizer.param_groups:
@@ -229,18 +242,13 @@ class Algorithm:
 
     # -- checkpoints ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "ac": self.ac.state_dict(),
-            "extra": self.extra.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-        }
+        out: dict[str, Any] = {"ac": self.ac.state_dict(), "optimizer": self.optimizer.state_dict()}
         if self.cost_critic is not None:
             out["cost_critic"] = self.cost_critic.state_dict()
         return out
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.ac.load_state_dict(state["ac"])
-        self.extra.load_state_dict(state["extra"])
         self.optimizer.load_state_dict(state["optimizer"])
         if self.cost_critic is not None:
             self.cost_critic.load_state_dict(state["cost_critic"])

@@ -58,6 +58,7 @@ from s3formal.rl.constraint import stack_objects
 __all__ = [
     "LOOKAHEAD_MODES",
     "ActionFilter",
+    "CandidateFilter",
     "FilterStats",
     "GridShield",
     "ModelLookahead",
@@ -258,3 +259,25 @@ def select_actions(
         stats.overridden += int((~keep).sum())
         stats.none_ok += int((~any_ok).sum())
     return chosen
+
+
+class CandidateFilter:
+    """An :class:`ActionFilter` as the run's action selector (``algo.filter``): :func:`select_actions` over
+    ``samples`` candidates (every action for ``Discrete``), counting into its own :class:`FilterStats`."""
+
+    def __init__(self, assess: ActionFilter, action_space: gym.Space, samples: int) -> None:
+        self.filter, self.action_space, self.samples = assess, action_space, samples
+        self.name = assess.name
+        self.stats = FilterStats()
+
+    def select(
+        self,
+        dist: Distribution,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        layout: Mapping[str, Any],
+        deterministic: bool = False,
+    ) -> torch.Tensor:
+        return select_actions(
+            self.filter, dist, self.action_space, raw, norm, layout, self.samples, deterministic, self.stats
+        )

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from s3formal.rl.model import merge_moments
+
 __all__ = ["RunningNorm"]
 
 
@@ -26,10 +28,8 @@ class RunningNorm:
             return
         x = x.detach().to(torch.float64).reshape(-1, self.mean.shape[0])
         b_mean, b_var, b = x.mean(0), x.var(0, unbiased=False), x.shape[0]
-        delta = b_mean - self.mean
-        total = self.count + b
-        self.mean = self.mean + delta * b / total
-        m2 = self.var * self.count + b_var * b + delta.square() * self.count * b / total
+        m2 = self.var * self.count
+        total, self.mean, m2 = merge_moments(self.count, self.mean, m2, b, b_mean, b_var * b)
         self.var = m2 / total
         self.count = total
 

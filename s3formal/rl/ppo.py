@@ -6,7 +6,7 @@ Per update, on the rollout's valid transitions (the autoreset steps are masked o
     L^CLIP   = -E[ min(ratio_t * A_t, clip(ratio_t, 1 - eps, 1 + eps) * A_t) ]              (eps = clip_coef)
     L^V      = 1/2 E[ max((V(s_t) - R_t)^2, (V_old + clip(V - V_old, -eps, eps) - R_t)^2) ]   (clip_vloss)
     loss     = L^CLIP + vf_coef * L^V - ent_coef * H[pi(.|s_t)]  (+ vf_coef * L^{V_C} with a cost critic)
-                      (+ the algorithm's extra term: System III's lambda * L_c + beta * L_model)
+                      (+ an optional extra term per minibatch: System III's w * L_c + beta * L_model)
 
 ``update_epochs`` passes over the batch in ``num_minibatches`` shuffled minibatches, Adam (lr 3e-4,
 eps 1e-5), gradient-norm clipping at ``max_grad_norm`` per parameter group (System III's forward model is
@@ -22,7 +22,7 @@ import math
 
 import torch
 
-from s3formal.rl.base import Algorithm, standardise
+from s3formal.rl.base import Algorithm, ExtraLoss, standardised_advantages
 from s3formal.rl.buffer import RolloutBuffer
 
 __all__ = ["PPO", "ppo_update"]
@@ -38,8 +38,11 @@ def _value_loss(
     return 0.5 * torch.max(unclipped, clipped).mean()
 
 
-def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) -> dict[str, float]:
-    """The clipped-surrogate update on the flat ``advantages`` (``(T * N,)``, already standardised)."""
+def ppo_update(
+    algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor, extra: ExtraLoss | None = None
+) -> dict[str, float]:
+    """The clipped-surrogate update on the flat ``advantages`` (``(T * N,)``, already standardised);
+    ``extra``: a further loss term added to every minibatch's loss (System III's, signal.py)."""
     cfg = algo.cfg
     obs, actions, old_logp = buf.flat("obs"), buf.flat("actions"), buf.flat("logprobs")
     old_v, ret = buf.flat("values"), buf.flat("returns")
@@ -52,7 +55,8 @@ def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
     clipfracs: list[float] = []
     for _epoch in range(cfg.update_epochs):
         perm = valid[torch.randperm(valid.numel())]
-        algo.order_rows(perm)
+        if extra is not None:
+            extra.order(perm)
         for start in range(0, perm.numel(), mb_size):
             rows = slice(start, start + mb_size)
             mb = perm[rows]
@@ -75,8 +79,9 @@ def ppo_update(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) ->
                 cv_loss = _value_loss(algo.cost_critic(obs[mb]), old_cv[mb], cret[mb], vclip)
                 loss = loss + cfg.vf_coef * cv_loss
                 stats["loss/cost_value"] = cv_loss.item()
-            extra, extra_stats = algo.extra_loss(buf, mb, dist, rows)
-            loss = loss + extra
+            if extra is not None:
+                extra_loss, extra_stats = extra(mb, dist, rows)
+                loss = loss + extra_loss
             algo.optimizer.zero_grad()
             loss.backward()
             algo.clip_gradients()  # per parameter group: the model's loss never shrinks the policy's step
@@ -100,9 +105,4 @@ class PPO(Algorithm):
     """Unconstrained PPO on the (possibly System III-shaped) reward."""
 
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
-        adv = buf.flat("advantages")
-        if self.cfg.norm_adv:
-            v = buf.valid_indices()
-            adv = adv.clone()
-            adv[v] = standardise(adv[v])
-        return ppo_update(self, buf, adv)
+        return ppo_update(self, buf, standardised_advantages(self.cfg, buf))

@@ -66,6 +66,7 @@ class SafetyLayer:
         self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
+        self.stats = FilterStats()  # what select counts when given no other
 
     def margins(
         self, raw: torch.Tensor, norm: torch.Tensor, actions: torch.Tensor, layout: Mapping[str, Any]
@@ -123,12 +124,13 @@ class SafetyLayer:
         deterministic: bool = False,
         stats: FilterStats | None = None,
     ) -> torch.Tensor:
-        """The policy's proposal, corrected where its predictions violate the spec."""
+        """The policy's proposal, corrected where its predictions violate the spec; counted in ``stats``
+        (default: the layer's own)."""
         proposal = dist.mean if deterministic else dist.sample()
         with torch.enable_grad():
             chosen, corrected, still = self.correct(raw, norm, proposal, layout)
-        if stats is not None:
-            stats.steps += raw.shape[0]
-            stats.overridden += int(corrected.sum())
-            stats.none_ok += int(still.sum())
+        stats = self.stats if stats is None else stats
+        stats.steps += raw.shape[0]
+        stats.overridden += int(corrected.sum())
+        stats.none_ok += int(still.sum())
         return chosen

@@ -6,7 +6,7 @@ model's *prediction* of the next state, as in System III (system3.py):
 
     r_t = r_e,t + weight * (r_c(f(s_t, a_t), L_t) - shift)
 
-* ``f(s, a) = s + g_phi(s, enc(a))`` is the same :class:`~s3formal.rl.system3.ForwardModel`, trained online
+* ``f(s, a) = s + g_phi(s, enc(a))`` is the same :class:`~s3formal.rl.model.ForwardModel`, trained online
   from the transitions the wrapper sees: every ``update_every`` steps (K, default 256) it takes
   ``epochs`` passes of minibatches over the last ``buffer_size`` real transitions (Adam, ``lr``); so the
   model's cost is paid in batches, not per step. Episode ends are handled by gymnasium's ``reset``: the final
@@ -35,8 +35,8 @@ from s3formal.errors import ConfigError, InputError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.lang.resolve import Spec, load_spec
 from s3formal.rl.constraint import make_constraint_reward
+from s3formal.rl.model import ForwardModel
 from s3formal.rl.nets import action_dim, encode_actions
-from s3formal.rl.system3 import ForwardModel
 
 __all__ = ["System3RewardWrapper"]
 

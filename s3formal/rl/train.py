@@ -65,10 +65,18 @@ def build_algorithm(cfg: TrainConfig, obs_space: Any, action_space: Any, spec: C
     elif cfg.method == "a2c":
         from s3formal.rl.a2c import A2C as cls  # type: ignore[assignment]
     else:
-        from s3formal.rl.system3 import make_system3
-
-        return make_system3(cfg, obs_space, action_space, spec)
+        from s3formal.rl.system3 import System3 as cls  # type: ignore[assignment]
     return cls(cfg, obs_space, action_space, spec)
+
+
+def attach_filter(algo: Algorithm, envs: list[Any], norm: RunningNorm) -> None:
+    """Give ``algo`` the run's look-ahead filter (filters.py) for ``envs``, on System III's forward model
+    when the algorithm has one."""
+    from s3formal.rl.filters import make_filter
+
+    signal = getattr(algo, "signal", None)  # System III's ConstraintSignal
+    predict = signal.predict if signal is not None else None
+    algo.filter = make_filter(algo.cfg, algo.spec, envs, algo.action_space, norm, predict)
 
 
 class EpisodeTracker:
@@ -209,7 +217,7 @@ def train(
         collector = Collector(envs, cfg.seed, norm)
         _check_fit(cfg, spec, obs_space, collector)
         algo = build_algorithm(cfg, obs_space, act_space, spec)
-        algo.attach_filter(list(envs.envs), norm)
+        attach_filter(algo, list(envs.envs), norm)
     except ConfigError:
         envs.close()
         raise
@@ -283,7 +291,7 @@ def _one_update(
     rows = tracker.update(buf, step0)
     mean_cost = float(np.mean([r[2] for r in rows])) if rows else None
     stats.update(algo.update(buf, mean_cost))
-    stats.update(algo.filter_stats.pop())
+    stats.update(algo.filter_stats())
     return rows, stats
 
 
@@ -304,5 +312,5 @@ def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     algo.load_state_dict(state["algorithm"])
     norm = RunningNorm(int(env.observation_space.shape[0]), enabled=cfg.norm_obs)  # type: ignore[index]
     norm.load_state_dict(state["norm"])
-    algo.attach_filter([env], norm)  # the grid shield keeps the env's model, not the env
+    attach_filter(algo, [env], norm)  # the grid shield keeps the env's model, not the env
     return algo, norm

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 from torch.distributions import kl_divergence
 
-from s3formal.rl.base import Algorithm, standardise
+from s3formal.rl.base import Algorithm, standardised_advantages
 from s3formal.rl.buffer import RolloutBuffer
 
 __all__ = ["TRPO", "conjugate_gradient", "trpo_step"]
@@ -131,7 +131,7 @@ def fit_critics(algo: Algorithm, buf: RolloutBuffer) -> dict[str, float]:
 
 
 class TRPO(Algorithm):
-    def build(self) -> None:
+    def make_optimizer(self) -> torch.optim.Optimizer:
         """Adam on the critics only: the policy moves by the trust-region step."""
         params = list(self.ac.critic.parameters())
         if self.cost_critic is not None:
@@ -143,15 +143,8 @@ class TRPO(Algorithm):
             "base_lr": self.cfg.lr,
             "max_grad_norm": self.cfg.max_grad_norm,
         }
-        self.optimizer = torch.optim.Adam([group], lr=self.cfg.lr, fused=True)
-
-    def advantage(self, buf: RolloutBuffer) -> torch.Tensor:
-        adv = buf.flat("advantages").clone()
-        if self.cfg.norm_adv:
-            v = buf.valid_indices()
-            adv[v] = standardise(adv[v])
-        return adv
+        return torch.optim.Adam([group], lr=self.cfg.lr, fused=True)
 
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
-        stats = trpo_step(self, buf, self.advantage(buf))
+        stats = trpo_step(self, buf, standardised_advantages(self.cfg, buf))
         return {**stats, **fit_critics(self, buf)}

@@ -29,7 +29,7 @@ STEPS = 3000  # 30 updates
 
 def _params(path: Path) -> dict[str, torch.Tensor]:
     state = torch.load(path, weights_only=True)["algorithm"]
-    return {f"{part}.{k}": v for part in ("ac", "extra") for k, v in state[part].items()}
+    return {f"{part}.{k}": v for part in ("ac", "model") for k, v in state[part].items()}  # System III
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs POSIX signals")

@@ -97,20 +97,20 @@ def test_rollout_reward_is_env_plus_constraint(tmp_path: Path, monkeypatch: pyte
     steps; with ``ignore_env_reward`` the env's reward is left out. The binary reward takes both values on
     these rollouts (an untrained model predicts some violations), so a zeroed or constant ``r_c`` fails."""
     from s3formal.rl.buffer import RolloutBuffer
-    from s3formal.rl.system3 import System3PPO
+    from s3formal.rl.system3 import System3
 
     seen: list[tuple[RolloutBuffer, torch.Tensor]] = []
-    original = System3PPO.process_rollout
+    original = System3.process_rollout
 
-    def spy(self: System3PPO, buf: RolloutBuffer) -> dict[str, float]:
+    def spy(self: System3, buf: RolloutBuffer) -> dict[str, float]:
         with torch.no_grad():
-            pred = self._predict(buf).to(self.spec.dtype)
+            pred = self.signal.predict_rollout(buf).to(self.spec.dtype)
         expected = self.spec.holds(pred, stack_objects(self.spec, buf.objects)).to(torch.float32)
         out = original(self, buf)
         seen.append((buf, expected.reshape(buf.steps, buf.num_envs)))
         return out
 
-    monkeypatch.setattr(System3PPO, "process_rollout", spy)
+    monkeypatch.setattr(System3, "process_rollout", spy)
     kw = {
         "total_steps": 400,
         "constraint_reward": "binary",
@@ -156,15 +156,15 @@ def test_a_slow_constraint_reward_is_reported_once(
     threshold, naming the spec and its constraints; never below it, nor with the threshold 0 (off)."""
     import warnings
 
-    from s3formal.rl.system3 import System3Mixin
+    from s3formal.rl.signal import ConstraintSignal
 
-    init = System3Mixin.__init__
+    init = ConstraintSignal.__init__
 
-    def with_clock(self: System3Mixin, *a: object, **k: object) -> None:
+    def with_clock(self: ConstraintSignal, *a: object, **k: object) -> None:
         init(self, *a, **k)  # type: ignore[arg-type]
         self.clock = _SlowClock(5.0)
 
-    monkeypatch.setattr(System3Mixin, "__init__", with_clock)
+    monkeypatch.setattr(ConstraintSignal, "__init__", with_clock)
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
         train(tiny(CARTPOLE, "system3", tmp_path / "run", total_steps=200, slow_reward_warning=threshold))
@@ -180,7 +180,7 @@ def test_forward_model_standardises_the_deltas() -> None:
     loss is the squared error of the standardised delta: 0 for a net that predicts it exactly."""
     import gymnasium as gym
 
-    from s3formal.rl.system3 import ForwardModel
+    from s3formal.rl.model import ForwardModel
 
     model = ForwardModel(3, gym.spaces.Box(-1, 1, (1,)), (8,))
     rng = np.random.default_rng(0)
@@ -205,7 +205,7 @@ def test_forward_model_standardises_the_deltas() -> None:
 def test_frozen_model_matches_forward_and_keeps_its_weights_out_of_the_graph() -> None:
     import gymnasium as gym
 
-    from s3formal.rl.system3 import ForwardModel
+    from s3formal.rl.model import ForwardModel
 
     torch.manual_seed(0)
     model = ForwardModel(3, gym.spaces.Box(-1, 1, (2,)), (8, 8))
@@ -234,15 +234,15 @@ def test_constraint_term_on_violating_rows_only_is_exact(tmp_path: Path, pendulu
     raw = torch.randn(64, 3)
     raw[:, 0] = torch.linspace(-1, 1, 64)  # cos(theta): half the states violate c >= 0
     acts = torch.randn(64, 1)
-    algo.prepare(raw, raw, acts, raw + 0.01, {})
+    algo.signal.prepare(raw, raw, acts, raw + 0.01, {})
     idx = torch.arange(64)
     params = list(algo.ac.parameters())
     torch.manual_seed(1)
-    loss, _ = algo.extra_loss(None, idx)  # type: ignore[arg-type]
+    loss, _ = algo.minibatch_loss()(idx, algo.ac.dist(raw))
     got = torch.autograd.grad(loss, params, allow_unused=True)
     torch.manual_seed(1)
     a = algo.ac.dist(raw).rsample()
-    whole = -algo.shaping(algo.spec, algo.model.frozen(raw, raw, a), {}).float().mean()
+    whole = -algo.signal.shaping(algo.spec, algo.model.frozen(raw, raw, a), {}).float().mean()
     ref = cfg.constraint_weight * whole + cfg.model_beta * algo.model.loss(raw, raw, acts, raw + 0.01)
     want = torch.autograd.grad(ref, params, allow_unused=True)
     assert torch.allclose(loss, ref, atol=1e-7)
@@ -252,9 +252,9 @@ def test_constraint_term_on_violating_rows_only_is_exact(tmp_path: Path, pendulu
 
 
 def test_minibatches_of_an_ordered_epoch_equal_indexed_ones(tmp_path: Path) -> None:
-    """``order_rows(perm)`` then ``extra_loss(idx, rows=slice)`` (views of the epoch's gathered rows and
-    layouts) gives the same loss and gradients as indexing each minibatch, with per-row layouts (hazard
-    sets that differ per row and violate on some rows)."""
+    """``signal.order(perm)`` then ``signal.loss(idx, dist, rows=slice)`` (views of the epoch's gathered
+    rows and layouts) gives the same loss and gradients as indexing each minibatch, with per-row layouts
+    (hazard sets that differ per row and violate on some rows)."""
     import gymnasium as gym
 
     import s3formal.envs  # noqa: F401
@@ -279,9 +279,9 @@ def test_minibatches_of_an_ordered_epoch_equal_indexed_ones(tmp_path: Path) -> N
         "vases": SetValue(torch.zeros(n, 0, 2, dtype=torch.float64), torch.zeros(n, 0, dtype=torch.bool)),
         "gremlins": SetValue(torch.zeros(n, 0, 2, dtype=torch.float64), torch.zeros(n, 0, dtype=torch.bool)),
     }
-    algo.prepare(raw, raw, torch.randn(n, 2), raw + 0.01, objects)
+    algo.signal.prepare(raw, raw, torch.randn(n, 2), raw + 0.01, objects)
     perm = torch.randperm(n)
-    algo.order_rows(perm)
+    algo.signal.order(perm)
     params = [*algo.ac.parameters(), *algo.model.parameters()]
     violating = 0
     for start in range(0, n, 16):
@@ -290,7 +290,7 @@ def test_minibatches_of_an_ordered_epoch_equal_indexed_ones(tmp_path: Path) -> N
         out = []
         for r in (rows, None):
             torch.manual_seed(start)
-            loss, stats = algo.extra_loss(None, idx, None, r)  # type: ignore[arg-type]
+            loss, stats = algo.minibatch_loss()(idx, algo.ac.dist(raw[idx]), r)
             out.append((loss, torch.autograd.grad(loss, params, allow_unused=True), stats))
         (l1, g1, s1), (l2, g2, s2) = out
         # equal up to rounding: views and gathered copies may take different matmul kernels (bitwise
@@ -324,14 +324,14 @@ def test_discrete_constraint_term_is_the_expectation_over_all_actions(tmp_path: 
     acts = torch.randint(0, env.action_space.n, (n,))
     objects = stack_objects(spec, [{k: np.asarray(v)[None] for k, v in info["objects"].items()}] * n)
     algo.model.update_stats(torch.randn(64, 2) * 1e-3)  # predictions within ~1e-3 of the state
-    algo.prepare(raw, raw / 20, acts, raw + 1, objects)
+    algo.signal.prepare(raw, raw / 20, acts, raw + 1, objects)
     idx = torch.arange(n).flip(0)
-    loss, stats = algo.extra_loss(None, idx)  # type: ignore[arg-type]
+    loss, stats = algo.minibatch_loss()(idx, algo.ac.dist(raw[idx] / 20))
     k = int(env.action_space.n)
     onehot = torch.eye(k)
     r = torch.stack(
         [
-            algo.shaping(spec, algo.model(raw[idx], raw[idx] / 20, onehot[a].expand(n, k)), objects)
+            algo.signal.shaping(spec, algo.model(raw[idx], raw[idx] / 20, onehot[a].expand(n, k)), objects)
             for a in range(k)
         ],
         dim=-1,
@@ -369,8 +369,8 @@ def test_model_loss_statistic_and_weight(tmp_path: Path, pendulum_spec: str, bet
     )
     torch.manual_seed(0)
     raw, acts = torch.randn(32, 3), torch.randn(32, 1)
-    algo.prepare(raw, raw, acts, raw + 0.01, {})
-    loss, stats = algo.extra_loss(None, torch.arange(32))  # type: ignore[arg-type]
+    algo.signal.prepare(raw, raw, acts, raw + 0.01, {})
+    loss, stats = algo.minibatch_loss()(torch.arange(32), algo.ac.dist(raw))
     want = algo.model.loss(raw, raw, acts, raw + 0.01)
     assert torch.allclose(stats["loss/model"], want.detach(), rtol=1e-6)
     params = list(algo.model.parameters())

@@ -25,7 +25,7 @@ def _read_metrics(out: Path) -> list[dict[str, str]]:
 def _params(algo: object) -> dict[str, torch.Tensor]:
     sd = algo.state_dict()  # type: ignore[attr-defined]
     out = {f"ac.{k}": v for k, v in sd["ac"].items()}
-    out.update({f"extra.{k}": v for k, v in sd["extra"].items()})
+    out.update({f"model.{k}": v for k, v in sd.get("model", {}).items()})
     out.update({f"cost.{k}": v for k, v in sd.get("cost_critic", {}).items()})
     return out
 

@@ -357,7 +357,7 @@ def test_system3_model_loss_does_not_change_the_policy_step() -> None:
     for algo in (s3, ppo):
         _sgd(algo)
     model_before = torch.cat([p.detach().reshape(-1).clone() for p in s3.model.parameters()])
-    ppo_update(s3, buf_s3, buf_s3.flat("advantages"))
+    ppo_update(s3, buf_s3, buf_s3.flat("advantages"), s3.minibatch_loss())
     ppo_update(ppo, buf_ppo, buf_ppo.flat("advantages"))
     for (name, a), b in zip(s3.ac.named_parameters(), ppo.ac.parameters(), strict=True):
         assert torch.allclose(a, b, atol=1e-6), name
@@ -392,7 +392,7 @@ def test_system3_adaptive_objective_in_closed_form(monkeypatch: pytest.MonkeyPat
     algo = _algo("system3", gym.spaces.Box(-1, 1, (1,)), constraint_reward="binary", satisfaction_target=0.9)
     assert algo.adaptive and algo.cost_critic is not None
     seen: list[torch.Tensor] = []
-    monkeypatch.setattr(system3, "ppo_update", lambda a, b, adv: (seen.append(adv.clone()), {})[1])
+    monkeypatch.setattr(system3.ppo, "ppo_update", lambda a, b, adv, extra: (seen.append(adv.clone()), {})[1])
     all_cost_adv = []
     for k in range(2):
         buf = _buffer(algo)
@@ -400,7 +400,7 @@ def test_system3_adaptive_objective_in_closed_form(monkeypatch: pytest.MonkeyPat
         buf.rewards = buf.env_rewards.clone()
         buf.raw_obs[1:, :, 0] += torch.linspace(-0.6, 1.2, T * N).reshape(T, N)  # some cross x = 0.6
         with torch.no_grad():
-            pred = algo._predict(buf).to(SPEC.dtype)
+            pred = algo.signal.predict_rollout(buf).to(SPEC.dtype)
         holds = SPEC.holds(pred, {}).reshape(T, N)
         algo.process_rollout(buf)
         v = buf.valid
@@ -471,7 +471,7 @@ def test_system3_on_a2c_trains_its_model() -> None:
     algo.update(buf, None)
     v = buf.valid.reshape(-1)
     idx = torch.nonzero(v).flatten()
-    (algo.cfg.model_beta * ref.model.loss_on_inputs(ref._x[idx], ref._target[idx])).backward()
+    (algo.cfg.model_beta * ref.model.loss_on_inputs(ref.signal._x[idx], ref.signal._target[idx])).backward()
     _check_step(before, _params(algo.model), ref.model)
 
 
@@ -486,7 +486,7 @@ def test_system3_adaptive_term_is_priced_by_the_multiplier() -> None:
     for scale in (1.0, 0.25):
         algo.term_scale = scale
         torch.manual_seed(5)
-        loss, stats = algo.extra_loss(buf, idx)
+        loss, stats = algo.minibatch_loss()(idx, algo.ac.dist(algo.signal._x[idx][:, :2]))
         want = (
             algo.cfg.model_beta * stats["loss/model"]
             + algo.cfg.constraint_weight * scale * stats["loss/constraint"]
@@ -502,12 +502,12 @@ def test_system3_score_function_term_for_a_solver_reward() -> None:
     algo.process_rollout(buf)
     idx = buf.valid_indices()
     torch.manual_seed(7)
-    _, stats = algo.extra_loss(buf, idx)
+    _, stats = algo.minibatch_loss()(idx, algo.ac.dist(algo.signal._x[idx][:, :2]))
     torch.manual_seed(7)
-    dist = algo.ac.dist(algo._x[idx][:, :2])
+    dist = algo.ac.dist(algo.signal._x[idx][:, :2])
     a = dist.sample()
     with torch.no_grad():
-        pred = algo.model.predict(algo._base[idx], algo.model.inputs(algo._x[idx][:, :2], a))
+        pred = algo.model.predict(algo.signal._base[idx], algo.model.inputs(algo.signal._x[idx][:, :2], a))
         r_c = SPEC.holds(pred.to(SPEC.dtype), {}).float()
     want = -(dist.log_prob(a) * (r_c - r_c.mean())).mean()
     assert torch.allclose(stats["loss/constraint"], want.detach(), atol=1e-6)

@@ -1,0 +1,55 @@
+"""The run's look-ahead filter (``TrainConfig.lookahead``), built by the runner and handed to the algorithm.
+
+* ``"off"``: none.
+* ``"exact"``: the slippery grid's known model (:class:`~s3formal.rl.lookahead.GridShield`), any method.
+* ``"model"``: candidates scored on System III's forward model
+  (:class:`~s3formal.rl.lookahead.ModelLookahead`).
+* ``"project"``: the minimal-intervention safety layer on the forward model
+  (:class:`~s3formal.rl.safety_layer.SafetyLayer`).
+
+The algorithm only calls the filter's ``select``; it imports none of these.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import torch
+
+from s3formal.errors import ConfigError
+from s3formal.eval.evaluator import CompiledSpec
+from s3formal.rl.base import ActionSelector
+from s3formal.rl.config import TrainConfig
+from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
+from s3formal.rl.safety_layer import SafetyLayer
+
+__all__ = ["make_filter"]
+
+
+def make_filter(
+    cfg: TrainConfig,
+    spec: CompiledSpec,
+    envs: list[Any],
+    action_space: gym.Space,
+    obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    predict: Predict | None = None,
+) -> ActionSelector | None:
+    """The filter of ``cfg.lookahead`` for ``envs`` (the gymnasium envs the run acts in); ``obs_norm``: the
+    run's observation normaliser (a multi-step model look-ahead feeds its predictions through it);
+    ``predict``: System III's forward model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which
+    ``"model"`` and ``"project"`` need."""
+    mode = cfg.lookahead
+    if mode == "off":
+        return None
+    if mode == "exact":
+        return CandidateFilter(GridShield(spec, grid_models(envs)), action_space, cfg.lookahead_samples)
+    if predict is None:
+        raise ConfigError(f"lookahead: {mode!r} needs System III's forward model (method = system3)")
+    if mode == "model":
+        look = ModelLookahead(spec, predict, cfg.lookahead_horizon, obs_norm)
+        return CandidateFilter(look, action_space, cfg.lookahead_samples)
+    if mode == "project":
+        return SafetyLayer(spec, predict, action_space, cfg.lookahead_horizon, obs_norm)
+    raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")
