@@ -242,7 +242,7 @@ MUTANTS: tuple[Mutant, ...] = (
     # -- System III ------------------------------------------------------------------------------------
     _m(
         "system3/r_c-zeroed",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "r_c = r_c.float().reshape(buf.steps, buf.num_envs) * buf.valid",
         "r_c = 0 * r_c.float().reshape(buf.steps, buf.num_envs) * buf.valid",
     ),
@@ -255,7 +255,7 @@ MUTANTS: tuple[Mutant, ...] = (
     _m("system3/r_c-not-added", "rl/system3.py", "else buf.env_rewards + shaped", "else buf.env_rewards"),
     _m(
         "system3/r_c-on-real-state",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "self.reward.with_holds(self.spec, pred, objects)",
         "self.reward.with_holds(self.spec, real_next, objects)",
     ),
@@ -267,7 +267,7 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     _m(
         "system3/model-loss-dropped",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "loss = torch.add(beta_model_loss, c_term",
         "loss = torch.add(beta_model_loss.detach(), c_term",
     ),
@@ -291,31 +291,31 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     _m(
         "system3/constraint-teaches-model",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "pred = model.predict(base, model.inputs(norm, a), detach=True)",
         "pred = model.predict(base, model.inputs(norm, a), detach=False)",
     ),
     _m(
         "system3/discrete-term-sign",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "return -(dist.probs * r_c.reshape(-1, n))",
         "return (dist.probs * r_c.reshape(-1, n))",
     ),
     _m(
         "system3/margin-term-sign",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "return -self.shaping.of_margin(rho).float().mean()",
         "return self.shaping.of_margin(rho).float().mean()",
     ),
     _m(
         "system3/score-term-sign",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "return -(dist.log_prob(a) * (r_c - r_c.mean())).mean()",
         "return (dist.log_prob(a) * (r_c - r_c.mean())).mean()",
     ),
     _m(
         "system3/constraint-weight-ignored",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "c_term, alpha=weight)",
         "c_term, alpha=0.0)",
     ),
@@ -382,7 +382,7 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     _m(
         "system3/model-trained-on-autoreset",
-        "rl/signal.py",
+        "rl/constraint_signal.py",
         "self.model.update_stats((real_next - raw)[valid])",
         "self.model.update_stats(real_next - raw)",
     ),

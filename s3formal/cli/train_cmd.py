@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Any
@@ -96,6 +97,17 @@ def run_train(args: argparse.Namespace) -> int:
     every = getattr(args, "progress_every", None)
     if every is not None and every < 1:
         raise ConfigError(f"--progress-every: must be an integer >= 1, got {every}")
+    requested: list[bool] = []
+
+    def on_sigint(signum: int, frame: object) -> None:
+        # the first Ctrl-C asks the loop to stop after the current update (it saves a checkpoint): a
+        # flag cannot be lost, while a KeyboardInterrupt raised inside a finaliser is printed and ignored
+        # by Python (training then went on); a second Ctrl-C stops at once
+        if requested:
+            raise KeyboardInterrupt
+        requested.append(True)
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         result = train(
             cfg,
@@ -103,8 +115,14 @@ def run_train(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             tensorboard=args.tensorboard,
             progress_every=every,
+            stop=lambda: bool(requested),
         )
     except KeyboardInterrupt:
+        print(_interrupted(Path(args.out), cfg.total_steps), file=sys.stderr, flush=True)
+        return 130
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if result.stopped:
         print(_interrupted(Path(args.out), cfg.total_steps), file=sys.stderr, flush=True)
         return 130
     print(_summary(cfg.method, result, args.resume))

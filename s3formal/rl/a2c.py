@@ -26,7 +26,7 @@ def a2c_update(
 ) -> dict[str, float]:
     """One gradient step on the flat ``advantages`` (``(T * N,)``, already standardised), valid entries
     only; with a cost critic, its value loss is added as for the reward critic; ``extra``: a further loss
-    term (System III's, signal.py)."""
+    term (System III's, constraint_signal.py)."""
     cfg = algo.cfg
     idx = buf.valid_indices()
     obs, actions = buf.flat("obs")[idx], buf.flat("actions")[idx]

@@ -45,8 +45,9 @@ __all__ = [
 
 class ActionSelector(Protocol):
     """A look-ahead filter (lookahead.py, safety_layer.py): the actions of ``N`` envs chosen with the policy's
-    distribution ``dist``, their raw and normalised observations and the vector env's layouts; ``stats``
-    counts the steps and interventions (``pop`` gives the rates to log)."""
+    distribution ``dist``, their raw and normalised observations, the vector env's layouts and the moving
+    objects' velocities (motion.py) or None; ``stats`` counts the steps and interventions (``pop`` gives
+    the rates to log)."""
 
     name: str
 
@@ -60,15 +61,17 @@ class ActionSelector(Protocol):
         norm: torch.Tensor,
         layout: Mapping[str, Any],
         deterministic: bool = False,
+        *,
+        velocity: Mapping[str, Any] | None = None,
     ) -> torch.Tensor: ...
 
 
 class ExtraLoss(Protocol):
-    """A further loss term on every minibatch of PPO's and A2C's updates (System III's
-    ``w L_constraint + beta L_model``, signal.py): ``order(perm)`` once per epoch, with the epoch's order of
-    the flat transitions; then ``loss(idx, dist, rows)`` per minibatch of the valid transitions ``idx``
-    (``perm[rows]`` when ``rows`` is given), ``dist`` the policy's distribution on them. The statistics are
-    0-d tensors; the caller converts those of its last call (no sync per minibatch)."""
+    """A further loss term on every minibatch of PPO's and A2C's updates (System III's ``w L_constraint + beta
+    L_model``, constraint_signal.py): ``order(perm)`` once per epoch, with the epoch's order of the flat
+    transitions; then ``loss(idx, dist, rows)`` per minibatch of the valid transitions ``idx`` (``perm[rows]``
+    when ``rows`` is given), ``dist`` the policy's distribution on them. The statistics are 0-d tensors; the
+    caller converts those of its last call (no sync per minibatch)."""
 
     def order(self, perm: torch.Tensor) -> None: ...
 
@@ -179,14 +182,18 @@ class Algorithm:
 
     # -- acting ---------------------------------------------------------------------------------------
     def act(
-        self, obs: torch.Tensor, raw: torch.Tensor | None = None, layout: Mapping[str, Any] | None = None
+        self,
+        obs: torch.Tensor,
+        raw: torch.Tensor | None = None,
+        layout: Mapping[str, Any] | None = None,
+        velocity: Mapping[str, Any] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Sample the policy on the normalised ``obs``: actions, their log-probs, values, cost values. With a
-        look-ahead filter and the raw observations and layouts, the filtered actions (s3formal.rl.lookahead);
-        their log-probs are the policy's."""
+        look-ahead filter and the raw observations and layouts (and the moving objects' ``velocity``), the
+        filtered actions (s3formal.rl.lookahead); their log-probs are the policy's."""
         if self.filter is not None and raw is not None and layout is not None:
             d = self.ac.dist(obs)
-            a = self.filter.select(d, raw, obs, layout, False)
+            a = self.filter.select(d, raw, obs, layout, False, velocity=velocity)
             logp = d.log_prob(a)
         else:
             a, logp = self.ac.act(obs)
@@ -201,11 +208,12 @@ class Algorithm:
         layout: Mapping[str, Any] | None = None,
         deterministic: bool = True,
         use_filter: bool = True,
+        velocity: Mapping[str, Any] | None = None,
     ) -> torch.Tensor:
         """The actions of a trained agent (evaluation): the policy's mode, or its sample, through the
         look-ahead filter when the run has one, ``use_filter`` and the raw observations and layouts."""
         if use_filter and self.filter is not None and raw is not None and layout is not None:
-            return self.filter.select(self.ac.dist(obs), raw, obs, layout, deterministic)
+            return self.filter.select(self.ac.dist(obs), raw, obs, layout, deterministic, velocity=velocity)
         return self.ac.act(obs, deterministic)[0]
 
     def filter_stats(self) -> dict[str, float]:

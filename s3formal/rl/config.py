@@ -134,6 +134,8 @@ class TrainConfig:
     lookahead: str = "off"
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
     lookahead_horizon: int = 1  # "model", "project": predicted steps with the action held
+    # "model", "project": moving objects extrapolated at constant velocity over the horizon, or "static"
+    lookahead_motion: str = "constant-velocity"
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -299,6 +301,15 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(
             f"lookahead: {out.lookahead!r} uses System III's forward model (method = system3); "
             f"{out.method} has none ('exact' works with any method on the slippery grid)"
+        )
+    if out.lookahead_motion not in ("constant-velocity", "static"):
+        raise ConfigError(
+            f"lookahead_motion: must be 'constant-velocity' or 'static', got {out.lookahead_motion!r}"
+        )
+    if out.lookahead_motion != "constant-velocity" and out.lookahead not in ("model", "project"):
+        raise ConfigError(
+            "lookahead_motion: acts on the model look-ahead and the safety layer only "
+            f"(lookahead = 'model' or 'project'), not lookahead = {out.lookahead!r}"
         )
     if out.base not in ("ppo", "a2c"):
         raise ConfigError(f"base: System III runs on 'ppo' or 'a2c', got {out.base!r}")

@@ -48,6 +48,7 @@ def evaluate_run(
     import s3formal.envs  # noqa: F401
     from s3formal.rl.config import TrainConfig, resolve
     from s3formal.rl.constraint import stack_objects
+    from s3formal.rl.motion import LayoutMotion
     from s3formal.rl.train import load_policy
 
     if episodes < 1:
@@ -70,6 +71,8 @@ def evaluate_run(
     try:
         for ep in range(episodes):
             raw, info = env.reset(seed=seed + ep)
+            motion = LayoutMotion()  # the moving objects' velocities, for the look-ahead filter
+            motion.observe({k: np.asarray(v)[None] for k, v in _objects(info).items()})
             states, layouts = [], []
             ret = cost = 0.0
             goal_met, done = False, False
@@ -78,7 +81,9 @@ def evaluate_run(
                 obs = norm(raw_t)
                 layout = {k: np.asarray(v)[None] for k, v in _objects(info).items()}
                 with torch.no_grad():
-                    a = algo.policy_actions(obs, raw_t, layout, deterministic=True, use_filter=use_filter)
+                    a = algo.policy_actions(
+                        obs, raw_t, layout, True, use_filter=use_filter, velocity=motion.velocity
+                    )
                 raw, r, term, trunc, info = env.step(algo.to_env(a)[0])
                 done = bool(term or trunc)
                 ret += float(r)
@@ -86,6 +91,7 @@ def evaluate_run(
                 goal_met = goal_met or bool(info.get("goal_met", False))
                 states.append(np.asarray(raw, dtype=np.float64))
                 layouts.append({k: np.asarray(v)[None] for k, v in _objects(info).items()})
+                motion.observe(layouts[-1])
             batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
             objects = stack_objects(spec, layouts)
             holds = spec.evaluate(batch, objects).holds

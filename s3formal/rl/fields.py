@@ -69,6 +69,7 @@ FIELD_HELP: dict[str, str] = {
     "lookahead": "action filter: off, model (System III's model), exact (the grid's), project (safety layer)",
     "lookahead_samples": "look-ahead: candidate actions per step (Box action spaces)",
     "lookahead_horizon": "look-ahead model, safety layer: predicted steps with the action held",
+    "lookahead_motion": "look-ahead model, safety layer: moving objects at constant-velocity, or static",
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",

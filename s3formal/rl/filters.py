@@ -48,8 +48,10 @@ def make_filter(
     if predict is None:
         raise ConfigError(f"lookahead: {mode!r} needs System III's forward model (method = system3)")
     if mode == "model":
-        look = ModelLookahead(spec, predict, cfg.lookahead_horizon, obs_norm)
+        look = ModelLookahead(spec, predict, cfg.lookahead_horizon, obs_norm, motion=cfg.lookahead_motion)
         return CandidateFilter(look, action_space, cfg.lookahead_samples)
     if mode == "project":
-        return SafetyLayer(spec, predict, action_space, cfg.lookahead_horizon, obs_norm)
+        return SafetyLayer(
+            spec, predict, action_space, cfg.lookahead_horizon, obs_norm, motion=cfg.lookahead_motion
+        )
     raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")

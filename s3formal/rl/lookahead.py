@@ -8,8 +8,9 @@ spec, and prefers actions for which it does. Two models (``TrainConfig.lookahead
   margin is positive on every predicted state, ``min_h rho(s_h, L) > 0`` (by sign soundness each prediction
   then satisfies the spec), and its *score* is the mean violation ``mean_h min(rho(s_h, L), 0)`` (0 for an
   acceptable candidate): when nothing is acceptable, the candidate that leaves a hazard sooner, or enters
-  it later and less deeply, wins. ``L`` is the layout of the current step
-  (``info["objects"]``); moving objects are taken as standing still over the horizon. ``H > 1`` matters for
+  it later and less deeply, wins. ``L`` is the layout of the current step (``info["objects"]``), moved on
+  at constant velocity for the ``h``-th predicted state (motion.py; ``lookahead_motion = "static"`` keeps it
+  still over the horizon). ``H > 1`` matters for
   robots with momentum: one step of a world's physics moves the robot about 0.005, so the next state hardly
   depends on the action and a one-step look-ahead can seldom steer away from a hazard.
 * ``"exact"``: the slippery grid's known transition model ``P`` (any method). The score of ``a`` in cell
@@ -53,7 +54,7 @@ from torch.distributions import Categorical, Distribution
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.eval.inputs import take_layouts
-from s3formal.rl.constraint import stack_objects
+from s3formal.rl.motion import horizon_layouts
 
 __all__ = [
     "LOOKAHEAD_MODES",
@@ -63,6 +64,7 @@ __all__ = [
     "GridShield",
     "ModelLookahead",
     "grid_models",
+    "layout_rows",
     "select_actions",
 ]
 
@@ -73,8 +75,9 @@ Predict = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
 
 class ActionFilter(Protocol):
-    """Scores candidate actions: ``assess(env, raw, norm, actions, layout) -> (ok, score)``, all ``(M,)``;
-    ``env`` holds the env index of each candidate, ``layout`` the vector env's ``info["objects"]``."""
+    """Scores candidate actions: ``assess(env, raw, norm, actions, layout, velocity) -> (ok, score)``, all
+    ``(M,)``; ``env`` holds the env index of each candidate, ``layout`` the vector env's ``info["objects"]``,
+    ``velocity`` the moving objects' estimated velocities (motion.py) or None."""
 
     name: str
 
@@ -85,12 +88,15 @@ class ActionFilter(Protocol):
         norm: torch.Tensor,
         actions: torch.Tensor,
         layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]: ...
 
 
 class ModelLookahead:
     """Acceptable = positive spec margin on every state of the learned model's ``horizon``-step prediction
-    with the candidate action held; score = the mean violation ``mean_h min(rho_h, 0)`` over them."""
+    with the candidate action held; score = the mean violation ``mean_h min(rho_h, 0)`` over them.
+    ``motion``: ``"constant-velocity"`` scores the ``h``-th state against the layout moved on ``h`` steps
+    (motion.py), ``"static"`` against the current one."""
 
     name = "model"
 
@@ -100,9 +106,11 @@ class ModelLookahead:
         predict: Predict,
         horizon: int = 1,
         normalise: Callable[[torch.Tensor], torch.Tensor] | None = None,
+        motion: str = "constant-velocity",
     ) -> None:
         self.spec, self.predict, self.horizon = spec, predict, max(int(horizon), 1)
         self.normalise = normalise if normalise is not None else (lambda x: x)
+        self.motion = motion
 
     def assess(
         self,
@@ -111,18 +119,36 @@ class ModelLookahead:
         norm: torch.Tensor,
         actions: torch.Tensor,
         layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         states = []
         for h in range(self.horizon):  # s_{h+1} = f(s_h, a): the candidate held for the whole horizon
             raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
             states.append(raw)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * M, D), one spec call over all of them
-        env_rows = env.repeat(self.horizon)  # the env of each predicted state
-        objects = take_layouts(stack_objects(self.spec, [layout]), env_rows)
+        moving = velocity if self.motion != "static" else None
+        objects = take_layouts(*layout_rows(self.spec, layout, moving, env, self.horizon))
         margin = self.spec.margin(pred, objects).reshape(self.horizon, -1)  # (H, M)
         # acceptable: safe on every predicted state; score (used when nothing is acceptable): the mean
         # violation over the horizon, so that leaving a hazard sooner, or entering it later, ranks higher
         return margin.min(0).values > 0, margin.clamp(max=0.0).mean(0)
+
+
+def layout_rows(
+    spec: CompiledSpec,
+    layout: Mapping[str, Any],
+    velocity: Mapping[str, np.ndarray] | None,
+    env: torch.Tensor,
+    horizon: int,
+) -> tuple[dict[str, Any], torch.Tensor]:
+    """The layouts and the row of each of the ``horizon * M`` predicted states (step-major: row
+    ``h * M + m`` is candidate ``m``'s ``(h + 1)``-th state, of env ``env[m]``), for :func:`take_layouts`."""
+    stacked, per_step = horizon_layouts(spec, layout, velocity, horizon)
+    rows = env.repeat(horizon)
+    if per_step:  # row h * N + i of the stacked layouts: env i moved on h + 1 steps
+        n_env = len(next(iter(layout.values())))
+        rows = rows + torch.arange(horizon).repeat_interleave(env.numel()) * n_env
+    return stacked, rows
 
 
 class GridShield:
@@ -151,6 +177,7 @@ class GridShield:
         norm: torch.Tensor,
         actions: torch.Tensor,
         layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         cell = raw.round().long()
         state = cell[:, 1] * self.width + cell[:, 0]
@@ -218,8 +245,10 @@ def select_actions(
     samples: int,
     deterministic: bool = False,
     stats: FilterStats | None = None,
+    velocity: Mapping[str, np.ndarray] | None = None,
 ) -> torch.Tensor:
-    """The filtered actions of ``N`` envs (see the module docstring), in the policy's action encoding."""
+    """The filtered actions of ``N`` envs (see the module docstring), in the policy's action encoding;
+    ``velocity``: the moving objects' (motion.py), for a model look-ahead."""
     n_env = raw.shape[0]
     if isinstance(dist, Categorical):
         assert isinstance(action_space, gym.spaces.Discrete)
@@ -227,7 +256,7 @@ def select_actions(
         proposal = dist.probs.argmax(-1) if deterministic else dist.sample()
         cand = torch.arange(n).repeat_interleave(n_env)  # (n * N,), action-major
         env = torch.arange(n_env).repeat(n)
-        ok, score = filt.assess(env, raw[env], norm[env], cand, layout)
+        ok, score = filt.assess(env, raw[env], norm[env], cand, layout, velocity)
         ok, score = ok.reshape(n, n_env).T, score.reshape(n, n_env).T  # (N, n)
         keep = ok.gather(1, proposal.reshape(-1, 1)).squeeze(1)
         any_ok = ok.any(1)
@@ -247,7 +276,7 @@ def select_actions(
         cand = torch.cat([proposal[None], *_box_candidates(dist, action_space, k, proposal.shape)], 0)
         env = torch.arange(n_env).repeat(k)
         flat = cand.reshape(k * n_env, *cand.shape[2:])
-        ok, score = filt.assess(env, raw[env], norm[env], flat, layout)
+        ok, score = filt.assess(env, raw[env], norm[env], flat, layout, velocity)
         ok, score = ok.reshape(k, n_env), score.reshape(k, n_env)
         any_ok = ok.any(0)
         first = ok.to(torch.int8).argmax(0)  # the first acceptable candidate (argmax returns the first max)
@@ -277,7 +306,18 @@ class CandidateFilter:
         norm: torch.Tensor,
         layout: Mapping[str, Any],
         deterministic: bool = False,
+        *,
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> torch.Tensor:
         return select_actions(
-            self.filter, dist, self.action_space, raw, norm, layout, self.samples, deterministic, self.stats
+            self.filter,
+            dist,
+            self.action_space,
+            raw,
+            norm,
+            layout,
+            self.samples,
+            deterministic,
+            self.stats,
+            velocity,
         )

@@ -1,7 +1,7 @@
 """System III's forward model ``f(s_t, a_t) -> s_{t+1}``, and the running-moments merge it shares.
 
-Used by System III (signal.py, through :class:`ForwardModel`), its look-ahead filters (lookahead.py,
-safety_layer.py) and the Stable-Baselines3 reward wrapper (sb3.py); it imports nothing of the algorithms.
+Used by System III (constraint_signal.py), its look-ahead filters (lookahead.py, safety_layer.py) and the
+Stable-Baselines3 reward wrapper (sb3.py); it imports nothing of the algorithms.
 """
 
 from __future__ import annotations

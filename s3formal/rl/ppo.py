@@ -42,7 +42,7 @@ def ppo_update(
     algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor, extra: ExtraLoss | None = None
 ) -> dict[str, float]:
     """The clipped-surrogate update on the flat ``advantages`` (``(T * N,)``, already standardised);
-    ``extra``: a further loss term added to every minibatch's loss (System III's, signal.py)."""
+    ``extra``: a further loss term added to every minibatch's loss (System III's, constraint_signal.py)."""
     cfg = algo.cfg
     obs, actions, old_logp = buf.flat("obs"), buf.flat("actions"), buf.flat("logprobs")
     old_v, ret = buf.flat("values"), buf.flat("returns")

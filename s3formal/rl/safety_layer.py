@@ -30,16 +30,22 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 import gymnasium as gym
+import numpy as np
 import torch
 from torch.distributions import Distribution
 
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.eval.inputs import take_layouts
-from s3formal.rl.constraint import stack_objects
-from s3formal.rl.lookahead import FilterStats, Predict
+from s3formal.rl.lookahead import FilterStats, Predict, layout_rows
 
 __all__ = ["SafetyLayer"]
+
+
+def _rows_of(arrays: Mapping[str, Any], idx: torch.Tensor) -> dict[str, Any]:
+    """The envs ``idx`` of per-env layouts or velocities (``(N, ...)`` arrays, or object arrays)."""
+    rows = idx.numpy()
+    return {k: np.asarray(v)[rows] for k, v in arrays.items()}
 
 
 class SafetyLayer:
@@ -56,6 +62,7 @@ class SafetyLayer:
         normalise: Callable[[torch.Tensor], torch.Tensor] | None = None,
         iters: int = 5,
         eps: float = 1e-3,
+        motion: str = "constant-velocity",
     ) -> None:
         if not isinstance(action_space, gym.spaces.Box):
             raise ConfigError(
@@ -67,39 +74,52 @@ class SafetyLayer:
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
         self.stats = FilterStats()  # what select counts when given no other
+        self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
 
     def margins(
-        self, raw: torch.Tensor, norm: torch.Tensor, actions: torch.Tensor, layout: Mapping[str, Any]
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> torch.Tensor:
-        """``(N, H)``: the spec's margin on each predicted state, the action held (differentiable in it)."""
+        """``(N, H)``: the spec's margin on each predicted state, the action held (differentiable in it);
+        the ``h``-th state against the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
         n = raw.shape[0]
         states = []
         for h in range(self.horizon):
             raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
             states.append(raw)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * N, D), step-major
-        env = torch.arange(n).repeat(self.horizon)
-        objects = take_layouts(stack_objects(self.spec, [layout]), env)
+        moving = velocity if self.motion != "static" else None
+        objects = take_layouts(*layout_rows(self.spec, layout, moving, torch.arange(n), self.horizon))
         return self.spec.margin(pred, objects).reshape(self.horizon, n).T
 
     def correct(
-        self, raw: torch.Tensor, norm: torch.Tensor, actions: torch.Tensor, layout: Mapping[str, Any]
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The corrected actions, which envs were corrected, and which still predict a violation."""
         a0 = actions.detach().float()
         a = torch.clamp(a0, self.low, self.high)
         with torch.no_grad():
-            rho = self.margins(raw, norm, a, layout)
+            rho = self.margins(raw, norm, a, layout, velocity)
         unsafe = ~(rho > 0).all(1)
         out = a0.clone()
         if not bool(unsafe.any()):
             return out, unsafe, unsafe
         idx = torch.nonzero(unsafe).flatten()
         sub_raw, sub_norm, b = raw[idx], norm[idx], a[idx].clone()
-        sub_layout = take_layouts(stack_objects(self.spec, [layout]), idx)
+        sub_layout = _rows_of(layout, idx)
+        sub_vel = None if velocity is None else _rows_of(velocity, idx)
         for _ in range(self.iters):
             b.requires_grad_(True)
-            m = self.margins(sub_raw, sub_norm, b, sub_layout)  # (K, H)
+            m = self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel)  # (K, H)
             worst, _ = m.min(1)
             (g,) = torch.autograd.grad(worst.sum(), b)
             with torch.no_grad():
@@ -111,7 +131,7 @@ class SafetyLayer:
                     break
         with torch.no_grad():
             still = torch.zeros_like(unsafe)
-            still[idx] = ~(self.margins(sub_raw, sub_norm, b, sub_layout) > 0).all(1)
+            still[idx] = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > 0).all(1)
         out[idx] = b.detach()
         return out, unsafe, still
 
@@ -123,12 +143,14 @@ class SafetyLayer:
         layout: Mapping[str, Any],
         deterministic: bool = False,
         stats: FilterStats | None = None,
+        *,
+        velocity: Mapping[str, np.ndarray] | None = None,
     ) -> torch.Tensor:
         """The policy's proposal, corrected where its predictions violate the spec; counted in ``stats``
         (default: the layer's own)."""
         proposal = dist.mean if deterministic else dist.sample()
         with torch.enable_grad():
-            chosen, corrected, still = self.correct(raw, norm, proposal, layout)
+            chosen, corrected, still = self.correct(raw, norm, proposal, layout, velocity)
         stats = self.stats if stats is None else stats
         stats.steps += raw.shape[0]
         stats.overridden += int(corrected.sum())

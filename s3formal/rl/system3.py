@@ -2,8 +2,9 @@
 
 The agent learns ``f(s_t, a_t) -> s_{t+1}`` online and evaluates the spec on the *predicted* next state, so
 the constraint signal needs only the spec and the model, not the env's cost. The model, ``r_c`` and the
-constraint term are one component, :class:`~s3formal.rl.signal.ConstraintSignal` (signal.py, model.py);
-this file is the algorithm, read top to bottom. On top of PPO's or A2C's update (``base``), per rollout:
+constraint term are one component, :class:`~s3formal.rl.constraint_signal.ConstraintSignal`
+(constraint_signal.py, model.py); this file is the algorithm, read top to bottom. On top of PPO's or A2C's
+update (``base``), per rollout:
 
 1. Forward model. ``f(s, a) = s + mu_D + sigma_D * g_phi(norm(s), enc(a))``: an MLP predicts the
    raw-observation delta, standardised per dimension by the running mean and deviation of the observed
@@ -69,8 +70,8 @@ from s3formal.rl.base import Algorithm, lagrangian_advantage, make_multiplier, s
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.constraint import stack_objects
+from s3formal.rl.constraint_signal import ConstraintSignal, SignalLoss
 from s3formal.rl.model import ForwardModel, merge_moments
-from s3formal.rl.signal import ConstraintSignal, SignalLoss
 
 __all__ = ["System3"]
 

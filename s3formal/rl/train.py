@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import random
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -120,6 +121,7 @@ class TrainResult:
     cost_source: str = "env"  # s3formal.rl.cost.COST_SOURCES
     start_update: int = 0  # the update a resumed run started from (0 for a new run)
     total_updates: int = 0  # the run's planned updates (config's num_updates)
+    stopped: bool = False  # ended early because ``stop`` asked for it
 
 
 def _load_compiled_spec(path: str | None) -> CompiledSpec:
@@ -187,12 +189,15 @@ def train(
     tensorboard: bool = False,
     progress_every: int | None = None,
     callbacks: list[Callback] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.env_id``; ``stop_after`` stops (with a checkpoint) after that many
-    updates in total, as an interruption would (for tests). The run's logs and checkpoints are callbacks
-    (s3formal.rl.callbacks): the CSV and JSONL logs, ``progress`` (a bar on a terminal, else a line every
-    ``progress_every`` updates on stderr), ``tensorboard`` (``out/tensorboard``; without the tensorboard
-    package a :class:`ConfigError` says so before training starts), the checkpoints, then ``callbacks``."""
+    updates in total, as an interruption would (for tests); ``stop``, asked before every update, stops the
+    same way when it returns True (the CLI's Ctrl-C: ``TrainResult.stopped``). The run's logs and
+    checkpoints are callbacks (s3formal.rl.callbacks): the CSV and JSONL logs, ``progress`` (a bar on a
+    terminal, else a line every ``progress_every`` updates on stderr), ``tensorboard``
+    (``out/tensorboard``; without the tensorboard package a :class:`ConfigError` says so before training
+    starts), the checkpoints, then ``callbacks``."""
     run_dir = RunDir(cfg.out)
     logs: list[Callback] = [CsvLog(), JsonlLog()]
     if tensorboard:
@@ -218,6 +223,8 @@ def train(
         _check_fit(cfg, spec, obs_space, collector)
         algo = build_algorithm(cfg, obs_space, act_space, spec)
         attach_filter(algo, list(envs.envs), norm)
+        if algo.filter is not None:
+            collector.track_motion()  # the filter extrapolates moving objects (motion.py)
     except ConfigError:
         envs.close()
         raise
@@ -248,10 +255,14 @@ def train(
     start = run.update
     spec_cost = SpecCost(source, cfg.constraint_scale)
     episodes: list[Row] = []
+    stopped = False
     try:
         for h in hooks:
             h.on_start(run)
         while run.update < run.total and (stop_after is None or run.update < stop_after):
+            if stop is not None and stop():
+                stopped = True
+                break
             if cfg.anneal_lr:
                 algo.scale_lr(1.0 - run.update / run.total)
             rows, stats = _one_update(cfg, spec, algo, collector, tracker, spec_cost, run.global_step)
@@ -261,13 +272,16 @@ def train(
             run.global_step += cfg.batch_size
             for h in hooks:
                 h.on_update(run, stats, rows)
-        if stop_after is not None and run.update < run.total and checkpointer.saved_at != run.update:
+        early = stopped or stop_after is not None
+        if early and run.update < run.total and checkpointer.saved_at != run.update:
             checkpointer.save(run)
     finally:
         envs.close()
         for h in hooks:
             h.on_end(run)
-    return TrainResult(run_dir.path, run.update, run.global_step, episodes, algo, source, start, run.total)
+    out = TrainResult(run_dir.path, run.update, run.global_step, episodes, algo, source, start, run.total)
+    out.stopped = stopped
+    return out
 
 
 def _one_update(

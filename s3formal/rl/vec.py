@@ -28,16 +28,15 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from s3formal.errors import ConfigError
 from s3formal.fmt import unknown_env
 from s3formal.rl.buffer import RolloutBuffer
+from s3formal.rl.motion import LayoutMotion
 from s3formal.rl.normalize import RunningNorm
 
 __all__ = ["Collector", "PolicyFn", "make_vec_env"]
 
-# (obs_norm (N, D), raw obs (N, D) or None, the layouts info["objects"] or None)
-#   -> actions (N, ...), log-probs (N,), values (N,), cost values (N,)
-PolicyFn = Callable[
-    [torch.Tensor, torch.Tensor | None, dict[str, Any] | None],
-    tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
-]
+# (obs_norm (N, D), raw obs (N, D) or None, the layouts info["objects"] or None[, the moving objects'
+# velocities, only when the collector tracks them]) -> actions (N, ...), log-probs (N,), values (N,), cost
+# values (N,)
+PolicyFn = Callable[..., tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
 
 
 def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None = None) -> SyncVectorEnv:
@@ -98,6 +97,13 @@ class Collector:
         self.autoreset = np.zeros(self.n, dtype=bool)  # the previous step ended the episode
         self.starts: list[Any] = list(self.seeds)  # int seed, or an np_random state dict
         self.actions: list[list[Any]] = [[] for _ in range(self.n)]
+        self.motion: LayoutMotion | None = None  # set by track_motion (a run with a look-ahead filter)
+
+    def track_motion(self) -> None:
+        """Estimate the moving objects' velocities from consecutive layouts (motion.py) and hand them to the
+        policy with each step's layouts (its look-ahead filter extrapolates them over its horizon)."""
+        self.motion = LayoutMotion()
+        self.motion.observe(self.layout)
 
     def collect(
         self, policy: PolicyFn, to_env: Callable[[torch.Tensor], np.ndarray], steps: int
@@ -108,7 +114,10 @@ class Collector:
         rews, costs, terms, truncs, valid, objects = [], [], [], [], [], []
         for _ in range(T):
             with torch.no_grad():
-                a, logp, v, cv = policy(self.obs, self.raw, self.layout)
+                if self.motion is None:
+                    a, logp, v, cv = policy(self.obs, self.raw, self.layout)
+                else:
+                    a, logp, v, cv = policy(self.obs, self.raw, self.layout, self.motion.velocity)
             env_a = to_env(a)
             valid.append(torch.as_tensor(~self.autoreset))
             for i in range(N):  # the replay record of each env's current episode
@@ -132,6 +141,8 @@ class Collector:
             truncs.append(torch.as_tensor(trunc))
             self.layout = _objects(info)  # NEXT_STEP autoreset: a reset env's info is its reset info
             objects.append(self.layout)
+            if self.motion is not None:  # a step that reset an env starts its motion afresh
+                self.motion.observe(self.layout, fresh=~valid[-1].numpy())
             self.raw = torch.as_tensor(raw, dtype=torch.float32)
             raw_obs.append(self.raw)
             self.norm.update(self.raw)
@@ -164,6 +175,7 @@ class Collector:
             "starts": list(self.starts),
             "actions": [list(a) for a in self.actions],
             "layout": _layout_lists(self.layout, self.n),
+            **({"motion": self.motion.state_dict()} if self.motion is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -191,6 +203,8 @@ class Collector:
         self.obs = self.norm(self.raw)
         if "layout" in state:
             self.layout = _layout_arrays(state["layout"])
+        if self.motion is not None and "motion" in state:
+            self.motion.load_state_dict(state["motion"])
         if not exact:
             warnings.warn(
                 "resume: replaying the envs did not reproduce the saved observations; the resumed run "

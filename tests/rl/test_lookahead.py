@@ -35,7 +35,13 @@ class Rule:
         self.fn, self.calls = fn, 0
 
     def assess(
-        self, env: torch.Tensor, raw: torch.Tensor, norm: torch.Tensor, actions: torch.Tensor, layout: Any
+        self,
+        env: torch.Tensor,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        layout: Any,
+        velocity: Any = None,
     ):
         self.calls += 1
         return self.fn(env, actions)

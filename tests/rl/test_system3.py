@@ -156,7 +156,7 @@ def test_a_slow_constraint_reward_is_reported_once(
     threshold, naming the spec and its constraints; never below it, nor with the threshold 0 (off)."""
     import warnings
 
-    from s3formal.rl.signal import ConstraintSignal
+    from s3formal.rl.constraint_signal import ConstraintSignal
 
     init = ConstraintSignal.__init__
 

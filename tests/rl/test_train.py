@@ -347,3 +347,21 @@ def test_validating_configurations_imports_no_torch() -> None:
     from s3formal.rl.config import CONSTRAINT_REWARDS
 
     assert CONSTRAINT_REWARDS == MODES
+
+
+def test_a_stop_request_ends_training_with_a_checkpoint(tmp_path: Path) -> None:
+    """``stop`` is asked before each update: when it says yes (the CLI's first Ctrl-C), training ends after
+    the update in progress with a checkpoint of it (between the periodic ones), and resumes from there."""
+    asked = []
+
+    def stop() -> bool:
+        asked.append(1)
+        return len(asked) > 3  # three updates, then stop
+
+    cfg = tiny(CARTPOLE, "ppo", tmp_path / "run", total_steps=2000, checkpoint_every=100)
+    r = train(cfg, stop=stop)
+    assert r.stopped and r.updates == 3 and len(asked) == 4
+    state = torch.load(r.out / "checkpoint.pt", weights_only=True)
+    assert int(state["update"]) == 3
+    again = train(cfg, resume=True)
+    assert not again.stopped and again.start_update == 3 and again.updates == again.total_updates
