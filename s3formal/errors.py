@@ -14,7 +14,13 @@ class S3FormalError(Exception):
 
 
 class ConfigError(S3FormalError):
-    """A configuration file or option is invalid; the message names the field."""
+    """A configuration file or option is invalid; the message names the field. ``field`` and ``detail``,
+    when given, are the field's name and the message without it, for a caller that reports the error under
+    its own name for the field (System III's ``constraint_reward`` for a reward's ``mode``)."""
+
+    def __init__(self, message: str, field: str | None = None, detail: str | None = None) -> None:
+        super().__init__(message)
+        self.field, self.detail = field, detail
 
 
 @dataclass(frozen=True)

@@ -31,9 +31,11 @@ class RewardConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
-            raise ConfigError(f"reward.mode: expected one of {', '.join(MODES)}, got {self.mode!r}")
+            detail = f"expected one of {', '.join(MODES)}, got {self.mode!r}"
+            raise ConfigError(f"reward.mode: {detail}", field="mode", detail=detail)
         if not (isinstance(self.scale, int | float) and math.isfinite(self.scale) and self.scale > 0):
-            raise ConfigError(f"reward.scale: expected a positive number, got {self.scale!r}")
+            detail = f"expected a positive number, got {self.scale!r}"
+            raise ConfigError(f"reward.scale: {detail}", field="scale", detail=detail)
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> RewardConfig:
@@ -54,16 +56,22 @@ class ConstraintReward:
     """``r_c`` for batches of states (for System III: the predicted next states)."""
 
     def __init__(
-        self, spec: Spec, config: RewardConfig | None = None, dtype: torch.dtype = torch.float64
+        self,
+        spec: Spec | CompiledSpec,
+        config: RewardConfig | None = None,
+        dtype: torch.dtype = torch.float64,
     ) -> None:
-        self.spec = spec
+        # a CompiledSpec of the dtype is used as it is: the spec is compiled once per run (System III)
+        self.spec = spec.spec if isinstance(spec, CompiledSpec) else spec
+        self.compiled = (
+            spec if isinstance(spec, CompiledSpec) and spec.dtype == dtype else CompiledSpec(self.spec, dtype)
+        )
         self.config = config or RewardConfig()
-        self.compiled = CompiledSpec(spec, dtype)
         self._distance = None
         if self.config.mode == "graded":
             from s3formal.distance.core import DistanceEvaluator
 
-            self._distance = DistanceEvaluator(spec, dtype)
+            self._distance = DistanceEvaluator(self.spec, dtype)
 
     def __call__(
         self, obs: Any, objects: Mapping[str, Any] | None = None, per_constraint: bool = True

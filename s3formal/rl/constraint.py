@@ -19,7 +19,7 @@ per minibatch (and, for ``Box`` actions, a gradient through the model): ``graded
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
@@ -32,7 +32,6 @@ from s3formal.eval.inputs import pad_sets
 
 __all__ = [
     "MODES",
-    "ConstraintReward",
     "MarginShaping",
     "SpecReward",
     "make_constraint_reward",
@@ -42,14 +41,7 @@ __all__ = [
 ]
 
 
-class ConstraintReward(Protocol):
-    """``r_c(s', L)`` for a batch of raw observations ``(B, D)`` and layouts (``objects`` as for
-    :meth:`CompiledSpec.margin`, each with a batch dimension ``B`` or none)."""
-
-    name: str
-    differentiable: bool
-
-    def __call__(self, spec: CompiledSpec, obs: torch.Tensor, objects: Mapping[str, Any]) -> torch.Tensor: ...
+_FIELDS = {"mode": "constraint_reward", "scale": "constraint_scale"}
 
 
 def reward_config(mode: str, scale: float) -> RewardConfig:
@@ -57,8 +49,8 @@ def reward_config(mode: str, scale: float) -> RewardConfig:
     try:
         return RewardConfig(mode, scale)
     except ConfigError as err:
-        field = "constraint_reward" if str(err).startswith("reward.mode") else "constraint_scale"
-        raise ConfigError(f"{field}: {str(err).partition(': ')[2]}") from None
+        field = _FIELDS[err.field or "mode"]
+        raise ConfigError(f"{field}: {err.detail}", field=field, detail=err.detail) from None
 
 
 class SpecReward:
@@ -74,7 +66,7 @@ class SpecReward:
     def _reward(self, spec: CompiledSpec) -> DistanceReward:
         hit = self._rewards.get(id(spec))
         if hit is None or hit[0] is not spec:
-            hit = (spec, DistanceReward(spec.spec, self.config, spec.dtype))
+            hit = (spec, DistanceReward(spec, self.config, spec.dtype))
             self._rewards[id(spec)] = hit
         return hit[1]
 
