@@ -18,6 +18,9 @@ from s3formal.errors import S3FormalError, SpecError
 EXIT_OK, EXIT_FINDINGS, EXIT_SPEC = 0, 1, 2
 
 
+_Sub = argparse._SubParsersAction  # type: ignore[type-arg]
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="s3formal",
@@ -25,7 +28,34 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--version", action="version", version=f"s3formal {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    for add in _BUILDERS:  # in the order of the help's list of commands
+        add(sub)
 
+    from s3formal.experiments.cli import add_parsers as add_experiment_parsers  # argparse only
+
+    add_experiment_parsers(sub)  # experiment CONFIG, aggregate DIR
+    return p
+
+
+def _format(p: argparse.ArgumentParser, choices: tuple[str, ...], default: str) -> None:
+    p.add_argument("--format", choices=choices, default=default, help=f"output format (default: {default})")
+
+
+def _count(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--count", action="append", default=[], metavar="NAME=N", help=help)
+
+
+def _timeout(p: argparse.ArgumentParser, default: float, help: str) -> None:
+    p.add_argument("--timeout", type=float, default=default, metavar="S", help=help)
+
+
+def _limit(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--limit", type=int, default=256, metavar="N", help=f"most clauses/disjuncts per {what} (256)"
+    )
+
+
+def _add_eval(sub: _Sub) -> None:
     ev = sub.add_parser(
         "eval",
         help="evaluate a spec on states read from a JSONL file",
@@ -38,9 +68,7 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("spec", help="the .s3 spec file")
     ev.add_argument("--input", "-i", default="-", help="JSONL input, one state per line ('-': stdin)")
     ev.add_argument("--output", "-o", default="-", help="where to write the results ('-': stdout)")
-    ev.add_argument(
-        "--format", choices=("json", "text"), default="text", help="output format (default: text)"
-    )
+    _format(ev, ("json", "text"), "text")
     ev.add_argument(
         "--dtype",
         choices=("float64", "float32"),
@@ -49,64 +77,44 @@ def _parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--no-distance", action="store_true", help="skip the distance to the feasible set")
 
+
+def _add_check(sub: _Sub) -> None:
     ck = sub.add_parser("check", help="check a spec with Z3: contradictory, vacuous, redundant constraints")
     ck.add_argument("spec", help="the .s3 spec file")
-    ck.add_argument(
-        "--format", choices=("json", "text", "sarif"), default="text", help="output format (default: text)"
-    )
-    ck.add_argument(
-        "--count",
-        action="append",
-        default=[],
-        metavar="NAME=N",
-        help="check the [*] set NAME with N elements (default 2); repeatable",
-    )
+    _format(ck, ("json", "text", "sarif"), "text")
+    _count(ck, "check the [*] set NAME with N elements (default 2); repeatable")
     ck.add_argument(
         "--strict", action="store_true", help="exit 1 on layout_dependent and unknown findings too"
     )
-    ck.add_argument(
-        "--timeout", type=float, default=2.0, metavar="S", help="seconds per solver question (default 2)"
-    )
+    _timeout(ck, 2.0, "seconds per solver question (default 2)")
 
+
+def _add_normalize(sub: _Sub) -> None:
     nf = sub.add_parser("normalize", help="print each constraint's NNF, CNF or DNF (quantifiers expanded)")
     nf.add_argument("spec", help="the .s3 spec file")
     nf.add_argument("--form", choices=("nnf", "cnf", "dnf"), default="nnf", help="normal form (default: nnf)")
-    nf.add_argument(
-        "--count",
-        action="append",
-        default=[],
-        metavar="NAME=N",
-        help="expand the [*] set NAME with N elements",
-    )
-    nf.add_argument(
-        "--limit", type=int, default=256, metavar="N", help="most clauses/disjuncts per constraint (256)"
-    )
+    _count(nf, "expand the [*] set NAME with N elements")
+    _limit(nf, "constraint")
     nf.add_argument("--tseitin", action="store_true", help="with --form cnf: always give the Tseitin CNF")
     nf.add_argument("--verify", action="store_true", help="prove each result equivalent to the input (Z3)")
-    nf.add_argument(
-        "--timeout", type=float, default=10.0, metavar="S", help="seconds per Z3 question (default 10)"
-    )
+    _timeout(nf, 10.0, "seconds per Z3 question (default 10)")
 
+
+def _add_prove(sub: _Sub) -> None:
     pv = sub.add_parser("prove", help="prove margin soundness and normal-form equivalence with Z3")
     pv.add_argument("spec", help="the .s3 spec file")
-    pv.add_argument(
-        "--count",
-        action="append",
-        default=[],
-        metavar="NAME=N",
-        help="check the [*] set NAME with N elements",
-    )
-    pv.add_argument(
-        "--timeout", type=float, default=10.0, metavar="S", help="seconds per obligation (default 10)"
-    )
-    pv.add_argument(
-        "--limit", type=int, default=256, metavar="N", help="most clauses/disjuncts per normal form (256)"
-    )
+    _count(pv, "check the [*] set NAME with N elements")
+    _timeout(pv, 10.0, "seconds per obligation (default 10)")
+    _limit(pv, "normal form")
 
+
+def _add_print(sub: _Sub) -> None:
     pr = sub.add_parser("print", help="parse a spec and print it back in canonical form, comments kept")
     pr.add_argument("spec", help="the .s3 spec file")
     pr.add_argument("--no-comments", action="store_true", help="leave the comments out")
 
+
+def _add_train(sub: _Sub) -> None:
     tr = sub.add_parser("train", help="train an RL agent (PPO, PPO-Lag, TRPO, TRPO-Lag, A2C, System III)")
     tr.add_argument(
         "--help-fields",
@@ -147,30 +155,40 @@ def _parser() -> argparse.ArgumentParser:
         "--tensorboard", action="store_true", help="also log to OUT/tensorboard (needs tensorboard)"
     )
 
+
+def _add_evaluate(sub: _Sub) -> None:
     es = sub.add_parser("evaluate", help="run test episodes of a trained run with the deterministic policy")
     es.add_argument("run", help="the run directory (config.json, checkpoint.pt)")
     es.add_argument("--episodes", type=int, default=10, help="number of test episodes (default 10)")
     es.add_argument("--seed", type=int, help="first test episode's seed (default: run seed + 10000)")
-    es.add_argument(
-        "--format", choices=("json", "text"), default="json", help="output format (default: json)"
-    )
+    _format(es, ("json", "text"), "json")
     es.add_argument(
         "--no-filter", action="store_true", help="act without the run's look-ahead filter (the policy alone)"
     )
 
-    en = sub.add_parser("envs", help="list the s3formal/ gymnasium ids with their spaces and shipped specs")
-    en.add_argument(
-        "--format", choices=("json", "text"), default="text", help="output format (default: text)"
-    )
 
+def _add_envs(sub: _Sub) -> None:
+    en = sub.add_parser("envs", help="list the s3formal/ gymnasium ids with their spaces and shipped specs")
+    _format(en, ("json", "text"), "text")
+
+
+def _add_plot(sub: _Sub) -> None:
     pl = sub.add_parser("plot", help="learning curves (episode return and cost vs step) of runs")
     pl.add_argument("runs", nargs="+", help="run directories (e.g. one per seed): mean and spread")
     pl.add_argument("--out", required=True, help="the image to write (.png)")
 
-    from s3formal.experiments.cli import add_parsers as add_experiment_parsers  # argparse only
 
-    add_experiment_parsers(sub)  # experiment CONFIG, aggregate DIR
-    return p
+_BUILDERS = (
+    _add_eval,
+    _add_check,
+    _add_normalize,
+    _add_prove,
+    _add_print,
+    _add_train,
+    _add_evaluate,
+    _add_envs,
+    _add_plot,
+)
 
 
 class _HelpFields(argparse.Action):
