@@ -503,22 +503,22 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "margin/compare-sign",
         "eval/compiler.py",
-        'links.append(_diff(c, a) if op in ("<", "<=") else _diff(a, c))',
-        'links.append(_diff(a, c) if op in ("<", "<=") else _diff(c, a))',
+        '[_diff(c, a) if op in ("<", "<=") else _diff(a, c) for op',
+        '[_diff(a, c) if op in ("<", "<=") else _diff(c, a) for op',
         EVAL,
     ),
     _m(
         "margin/chain-max",
         "eval/compiler.py",
-        "            return _fold(torch.minimum, links)\n        if isinstance(f, ir.Not):\n",
-        "            return _fold(torch.maximum, links)\n        if isinstance(f, ir.Not):\n",
+        "return _fold(torch.minimum, links)",
+        "return _fold(torch.maximum, links)",
         EVAL,
     ),
     _m(
         "margin/not-identity",
         "eval/compiler.py",
-        "            return lambda b: -g(b)",
-        "            return g",
+        "        return lambda b: -g(b)",
+        "        return g",
         EVAL,
     ),
     _m(
@@ -595,7 +595,7 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     _m(
         "nan/unchecked-reads",
-        "eval/compiler.py",
+        "eval/reads.py",
         "    return states, objects, sets\n",
         "    return (), (), ()\n",
         EVAL,

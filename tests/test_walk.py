@@ -130,3 +130,29 @@ def test_children_of_an_unknown_node_is_an_error() -> None:
         ir.children(Alien())
     with pytest.raises(UnknownNode):
         ir.is_ground(ir.Neg(Alien()))
+
+
+def test_the_torch_compiler_rejects_unknown_nodes() -> None:
+    import dataclasses
+
+    import torch
+
+    from s3formal.eval.compiler import FormulaCompiler
+    from s3formal.eval.reads import unpropagated_reads
+
+    comp = FormulaCompiler(torch.float64)
+    bad = ir.Compare(("<=",), (ir.Neg(Alien()), ir.Num(0.0)))
+    for compile_ in (comp.margin, comp.truth, FormulaCompiler(torch.float64, tau=0.1).margin):
+        with pytest.raises(UnknownNode):
+            compile_(ir.And((ir.BoolConst(True), bad)))
+        with pytest.raises(UnknownNode):
+            compile_(ir.Not(AlienFormula()))
+        with pytest.raises(UnknownNode):  # an expression where a formula belongs
+            compile_(ir.Num(1.0))  # type: ignore[arg-type]
+    with pytest.raises(UnknownNode):
+        comp.expr(ir.BinOp("+", ir.Num(1.0), Alien()), ())
+    with pytest.raises(UnknownNode):  # a formula where an expression belongs
+        comp.expr(ir.BoolConst(True), ())  # type: ignore[arg-type]
+    spec = parse_spec("state x = obs[0]\nconstraint c : x <= 1\n")
+    with pytest.raises(UnknownNode):
+        unpropagated_reads(dataclasses.replace(spec.constraints[0], formula=ir.Or((bad, bad))), spec)

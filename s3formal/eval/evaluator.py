@@ -9,8 +9,9 @@ from typing import Any
 
 import torch
 
-from s3formal.eval.compiler import Fn, FormulaCompiler, smooth_source, unpropagated_reads
+from s3formal.eval.compiler import Fn, FormulaCompiler, smooth_source
 from s3formal.eval.inputs import Batch, make_batch
+from s3formal.eval.reads import unpropagated_reads
 from s3formal.lang.resolve import Spec
 
 
