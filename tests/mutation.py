@@ -594,6 +594,27 @@ MUTANTS: tuple[Mutant, ...] = (
         EVAL,
     ),
     _m(
+        "nan/pow-0-reads",
+        "eval/reads.py",
+        "        if e.exp != 0:  # x^0 reads nothing\n",
+        "        if True:\n",
+        EVAL,
+    ),
+    _m(
+        "nan/index-reads-whole",
+        "eval/reads.py",
+        "self.walk(e.base, partial or comp is not None, e.index)",
+        "self.walk(e.base, partial or comp is not None, None)",
+        EVAL,
+    ),
+    _m(
+        "nan/partial-ignored",
+        "eval/reads.py",
+        "self.walk(child, partial or comp is not None, None)",
+        "self.walk(child, partial, None)",
+        EVAL,
+    ),
+    _m(
         "nan/unchecked-reads",
         "eval/reads.py",
         "    return states, objects, sets\n",

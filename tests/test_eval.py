@@ -75,6 +75,17 @@ def test_nan_in_unused_component_and_true_disjunct() -> None:
     assert ev.holds.tolist() == [False, True]
 
 
+def test_nan_in_a_component_an_index_of_a_compound_vector_drops() -> None:
+    """``(p + g)[0]`` reads one component of ``p`` and ``g``: a NaN in the other still violates."""
+    spec = parse_spec("state p = obs[0:2]\nobject g : vec2\nconstraint c : (p + g)[0] <= 1")
+    obs = torch.tensor([[0.0, math.nan], [math.nan, 0.0], [0.0, 0.0]], dtype=torch.float64)
+    ev = CompiledSpec(spec).evaluate(obs, {"g": [0.5, 0.0]})
+    assert ev.margin.tolist() == [-math.inf, -math.inf, 0.5]
+    assert ev.holds.tolist() == [False, False, True]
+    ev = CompiledSpec(spec).evaluate(obs[2:], {"g": [0.5, math.nan]})
+    assert ev.margin.tolist() == [-math.inf] and ev.holds.tolist() == [False]
+
+
 def test_nan_in_state_under_empty_quantifier_still_violates() -> None:
     cs = CompiledSpec(
         parse_spec("state x = obs[0]\nobjects H : real[*]\nconstraint c : forall h in H: x <= h")
