@@ -432,14 +432,14 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "distance/box-clip-order",
         "distance/closed.py",
-        "    x = torch.maximum(torch.minimum(s, hi), lo)\n    return",
-        "    x = torch.minimum(torch.maximum(s, hi), lo)\n    return",
+        "    x = torch.clamp(s, lo, hi)\n    return",
+        "    x = torch.clamp(s, hi, lo)\n    return",
         DIST,
     ),
     _m(
         "distance/box-norm-1",
         "distance/closed.py",
-        "    return torch.linalg.vector_norm(x - s, dim=-1), x\n\n\ndef box_range",
+        "    return row_norm(x - s), x\n\n\ndef box_range",
         "    return (x - s).abs().sum(-1), x\n\n\ndef box_range",
         DIST,
     ),

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
+from s3formal.distance.ops import row_dot, row_norm
 from s3formal.eval.compiler import ExprCompiler
 from s3formal.eval.inputs import Batch
 from s3formal.lang import ir
@@ -179,7 +180,9 @@ class Geom:
         if self.kind == "halfspace":
             assert self.w is not None and self.c is not None
             wn = torch.linalg.vector_norm(self.w, dim=-1)
-            viol = (s * self.w).sum(-1) + self.c
+            if self.w.shape[0] == 1 and float(wn[0]) > 0:  # static: one matrix-vector product
+                return torch.addmv(self.c / wn, s, self.w[0] / wn).clamp_(min=0)
+            viol = row_dot(s, self.w) + self.c
             if bool((wn > 0).all()):
                 return viol.clamp(min=0) / wn
             return self.project(s).dist
@@ -190,7 +193,7 @@ class Geom:
             sel = s
         else:
             sel = torch.gather(s, 1, self.idx.expand(s.shape[0], -1))
-        r = torch.linalg.vector_norm(sel + self.off, dim=-1)
+        r = row_norm(sel + self.off)
         if self.kind == "ball":
             empty = (self.bound <= 0) if self.strict else (self.bound < 0)
             d = (r - self.bound).clamp(min=0)

@@ -24,12 +24,15 @@ import math
 
 import torch
 
+from s3formal.distance.ops import row_norm
+
 BISECT_ROUNDS = 64
 
 
 def project_box(s: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    x = torch.maximum(torch.minimum(s, hi), lo)
-    return torch.linalg.vector_norm(x - s, dim=-1), x
+    """The clip (for a nonempty box: where ``lo > hi`` the point is meaningless)."""
+    x = torch.clamp(s, lo, hi)
+    return row_norm(x - s), x
 
 
 def box_range(w: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -32,6 +32,7 @@ from s3formal.distance import bnb, polytope
 from s3formal.distance.batching import rows_of, set_sizes
 from s3formal.distance.fast import fast_disjunct
 from s3formal.distance.general import Stages
+from s3formal.distance.ops import all_finite, any_true, count_true
 from s3formal.distance.plan import GroupPlan, Target, expand_geoms
 from s3formal.eval.evaluator import CompiledSpec, spec_holds
 from s3formal.eval.inputs import Batch
@@ -86,6 +87,30 @@ class DistanceEvaluator:
             else (spec.constraints[0].formula if spec.constraints else ir.BoolConst(True))
         )
         self._whole = Target(spec, whole, all_states, dtype, f"spec '{spec.name}'")
+        self._direct: dict[str, float | None] = {}
+
+    def _direct_scale(self, t: Target) -> float | None:
+        """For a formula that is one static atom with a closed form and no box (no domain bound, no set
+        in the spec): the factor ``k`` with ``dist = max(0, -k * margin)`` (``1 / ||w||`` for a halfspace,
+        1 for a 2-norm ball or its outside), so that the distance is read off the margin that the
+        verdicts computed already. None otherwise. Decided once per formula."""
+        if t.label in self._direct:
+            return self._direct[t.label]
+        k: float | None = None
+        f = t.formula
+        free = bool(torch.isinf(t.lo).all() and torch.isinf(t.hi).all())
+        if isinstance(f, ir.Compare) and len(f.ops) == 1 and free and not self.spec.sets and t.cols:
+            gp = t.plans((), self.dnf_limit)
+            probe = Batch(torch.zeros(1, self.spec.obs_size, dtype=self.dtype), {}, {})
+            geom = gp.geoms(probe)[0] if gp.formula == f and len(gp.shapes) == 1 and gp.static[0] else None
+            if geom is not None and geom.kind == "halfspace" and geom.w is not None:
+                wn = float(torch.linalg.vector_norm(geom.w[0]))
+                k = 1.0 / wn if wn > 0 else None
+            elif geom is not None and geom.p == 2.0 and geom.bound is not None:
+                t0 = float(geom.bound[0])
+                k = 1.0 if geom.kind == "outside" or t0 > 0 or (t0 == 0 and not geom.strict) else None
+        self._direct[t.label] = k
+        return k
 
     def distance(
         self, obs: Any, objects: Mapping[str, Any] | None = None, per_constraint: bool = True
@@ -94,21 +119,20 @@ class DistanceEvaluator:
         ``constraints`` is empty, and only the conjunction is solved: a reward needs no more)."""
         self._stages.warnings = []
         b = self.compiled.batch(obs, objects)
-        verdicts = self.compiled.verdicts(b)
+        margins: dict[str, torch.Tensor] = {}
+        verdicts = self.compiled.verdicts(b, margins)
         per: dict[str, Distances] = {}
         single = len(self.spec.constraints) == 1
         for c in self.spec.constraints if per_constraint or single else ():
             holds, bad = verdicts[c.name]
-            per[c.name] = self._distance(self._targets[c.name], b, holds, bad)
+            per[c.name] = self._distance(self._targets[c.name], b, holds, bad, margins[c.name])
         holds = spec_holds(verdicts, b.size)
         if single:  # the spec is its one constraint (over the same states)
             whole = next(iter(per.values()))
         else:
-            bad = (
-                torch.stack([x for _, x in verdicts.values()]).any(0)
-                if verdicts
-                else torch.zeros(b.size, dtype=torch.bool)
-            )
+            bad = torch.zeros(b.size, dtype=torch.bool)
+            for _, x in verdicts.values():
+                bad = bad | x
             whole = self._distance(self._whole, b, holds, bad)
             if per:
                 # the conjunction is at least as far as each conjunct: an exact conjunct's distance is a
@@ -119,21 +143,38 @@ class DistanceEvaluator:
         return DistanceResult(whole.distance, whole.exact, per, holds, warnings)
 
     # ------------------------------------------------------------------------------------------------
-    def _distance(self, t: Target, b: Batch, holds: torch.Tensor, bad: torch.Tensor) -> Distances:
+    def _distance(
+        self, t: Target, b: Batch, holds: torch.Tensor, bad: torch.Tensor, margin: torch.Tensor | None = None
+    ) -> Distances:
         n = b.size
         exact = torch.ones(n, dtype=torch.bool)
         if not t.cols:  # the formula reads no state: no state satisfies it where it is false
             return Distances(torch.where(holds & ~bad, 0.0, math.inf).to(self.dtype), exact)
+        s = b.obs[:, t.index]
         # an infinite coordinate is infinitely far from every (finite) satisfying state
-        far = bad | ~torch.isfinite(b.obs[:, t.index]).all(-1)
-        todo_mask = ~holds & ~far
-        if not bool(todo_mask.any()):
-            return Distances(torch.where(far & ~holds, math.inf, 0.0).to(self.dtype), exact)
+        clean = not any_true(bad) and all_finite(b.obs if b.obs.is_contiguous() else s)
+        far = None if clean else bad | ~torch.isfinite(s).all(-1)
+        k = self._direct_scale(t) if margin is not None else None
+        if k is not None and margin is not None:
+            # max(0, -k * margin), written 0 - k * margin so that a margin of +0 gives +0 (not -0)
+            d = torch.rsub(margin, 0.0, alpha=k).clamp_(min=0.0).to(self.dtype)
+            return Distances(d if far is None else torch.where(far & ~holds, math.inf, d), exact)
+        todo_mask = ~holds if far is None else ~holds & ~far
+        count = count_true(todo_mask)
+        if count == 0:
+            return Distances(self._base(holds, far, n), exact)
         sizes = set_sizes(self.spec, b)
-        if not sizes and bool(todo_mask.all()):  # every state: no sub-batch to gather
+        if not sizes and count == n:  # every state: no sub-batch to gather
             d, e = self._group(t, b, ())
             return Distances(d, e)
-        dist = torch.where(far & ~holds, math.inf, 0.0).to(self.dtype)
+        if not sizes and 4 * count >= n:
+            # many states: the closed forms for all of them (no gather and scatter), kept where needed
+            gp = t.plans((), self.dnf_limit)
+            fast = self._fast(t, gp, s, gp.geoms(b))
+            if fast is not None:
+                d = torch.where(todo_mask, fast[0], self._base(holds, far, n))
+                return Distances(d, fast[1] | ~todo_mask)
+        dist = self._base(holds, far, n)
         todo = todo_mask.nonzero().flatten()
         if sizes:  # group the states by the sizes of their sets (the DNF depends on them)
             table = torch.stack(sizes, dim=-1)[todo]
@@ -148,29 +189,41 @@ class DistanceEvaluator:
             exact[rows] = e
         return Distances(dist, exact)
 
+    def _base(self, holds: torch.Tensor, far: torch.Tensor | None, n: int) -> torch.Tensor:
+        """The distance of the states that need no solve: 0, or inf where a state is far (a NaN read or
+        an infinite coordinate) and violated."""
+        if far is None:
+            return torch.zeros(n, dtype=self.dtype)
+        return torch.where(far & ~holds, math.inf, 0.0).to(self.dtype)
+
+    def _fast(
+        self, t: Target, gp: GroupPlan, s: torch.Tensor, geoms: list[Any]
+    ) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """The closed forms of every disjunct (their min), or None when some disjunct has none."""
+        n = s.shape[0]
+        if gp.disjuncts is None or len(gp.disjuncts) > FAST_DISJUNCTS:
+            return None
+        if not gp.disjuncts:  # F is false for this layout
+            return torch.full((n,), math.inf, dtype=self.dtype), torch.ones(n, dtype=torch.bool)
+        fast = []
+        for plan in gp.disjuncts:
+            r = fast_disjunct(s, t.lo, t.hi, [geoms[i] for i in plan.which], plan.fast_cache)
+            if r is None:
+                return None
+            fast.append(r)
+        if len(fast) == 1:
+            return fast[0]
+        d = torch.stack([x for x, _ in fast]).amin(0)
+        return d, torch.stack([e for _, e in fast]).all(0)
+
     def _group(self, t: Target, b: Batch, key: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
         n = b.size
         gp = t.plans(key, self.dnf_limit)
         s = b.obs[:, t.index]
         geoms = gp.geoms(b)
-        if gp.disjuncts is not None and len(gp.disjuncts) <= FAST_DISJUNCTS:
-            if not gp.disjuncts:  # F is false for this layout
-                return torch.full((n,), math.inf, dtype=self.dtype), torch.ones(n, dtype=torch.bool)
-            if len(gp.disjuncts) == 1:
-                one = fast_disjunct(
-                    s, t.lo, t.hi, [geoms[i] for i in gp.disjuncts[0].which], gp.disjuncts[0].fast_cache
-                )
-                if one is not None:
-                    return one
-            fast = []
-            for plan in gp.disjuncts:
-                r = fast_disjunct(s, t.lo, t.hi, [geoms[i] for i in plan.which], plan.fast_cache)
-                if r is None:
-                    break
-                fast.append(r)
-            else:
-                d = torch.stack([x for x, _ in fast]).amin(0)
-                return d, torch.stack([e for _, e in fast]).all(0)
+        fast = self._fast(t, gp, s, geoms)
+        if fast is not None:
+            return fast
         geoms = expand_geoms(geoms, n)
         if gp.polyhedral:
             searched = self._branch_and_bound(gp, t, s, geoms)

@@ -83,57 +83,81 @@ def merge(lo: torch.Tensor, hi: torch.Tensor, bounds: list[tuple[Geom, torch.Ten
     return Box(lo, hi, slo, shi, void)
 
 
+def _batch_of_one(g: Geom) -> bool:
+    """Whether every number of ``g`` has a batch of 1 (a static atom: the same for every state)."""
+    return all(t is None or t.shape[0] == 1 for t in (g.w, g.c, g.idx, g.off, g.bound))
+
+
+@dataclass(frozen=True)
+class _Split:
+    """A disjunct's atoms split into the box (the domain and the coordinate bounds) and the rest."""
+
+    box: Box
+    other: list[Geom]
+    bounds_used: bool
+    free: bool
+    """No box at all (no domain bound, no coordinate bound, nothing strict): the other shape alone."""
+    empty: torch.Tensor
+
+
+def _split(lo: torch.Tensor, hi: torch.Tensor, geoms: list[Geom]) -> _Split | None:
+    bounds: list[tuple[Geom, torch.Tensor]] = []
+    other: list[Geom] = []
+    for g in geoms:
+        j = coordinate(g) if g.kind == "halfspace" else None
+        if j is not None:
+            bounds.append((g, j))
+        else:
+            other.append(g)
+    if len(other) > 1:
+        return None
+    box = merge(lo.unsqueeze(0), hi.unsqueeze(0), bounds)
+    free_box = bool(torch.isinf(lo).all() and torch.isinf(hi).all())
+    free = bool(other) and not bounds and free_box and not box.strict
+    return _Split(box, other, bool(bounds), free, box.empty)
+
+
 def fast_disjunct(
     s: torch.Tensor,
     lo: torch.Tensor,
     hi: torch.Tensor,
     geoms: list[Geom | None],
-    cache: dict[str, Box | None] | None = None,
+    cache: dict[str, _Split | None] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor] | None:
     """(distance, exact) of the disjunct with these atoms, or None when it is not a box cut by at most one
-    closed-form shape. Geoms may have a batch of 1 (static atoms); with ``cache``, a box made of static
-    atoms only is merged once."""
+    closed-form shape. Geoms may have a batch of 1 (static atoms); with ``cache``, the split of a
+    disjunct of static atoms (its box merged) is made once."""
     if any(g is None for g in geoms):
         return None
     n = s.shape[0]
-    static = all(
-        g.c.shape[0] == 1 for g in geoms if g is not None and g.kind == "halfspace" and g.c is not None
-    )
-    box = cache.get("box") if cache is not None and static else None
-    other: list[Geom] = []
-    free_box = bool(torch.isinf(lo).all() and torch.isinf(hi).all())
-    bounds_used = True
-    if box is None or not static:
-        bounds: list[tuple[Geom, torch.Tensor]] = []
-        for g in geoms:
-            assert g is not None
-            j = coordinate(g) if g.kind == "halfspace" else None
-            if j is not None:
-                bounds.append((g, j))
-            else:
-                other.append(g)
-        if len(other) > 1:
-            return None
-        bounds_used = bool(bounds)
-        box = merge(lo.unsqueeze(0), hi.unsqueeze(0), bounds)
-        if static and not other and cache is not None:
-            cache["box"] = box
-    if other and not bounds_used and free_box and not box.strict:
-        # no box at all: the shape's own closed form (its strict emptiness included), broadcast
-        return other[0].distance(s), torch.ones(n, dtype=torch.bool)
-    if other:
-        n_other = other[0].bound.shape[0] if other[0].bound is not None else other[0].c.shape[0]  # type: ignore[union-attr]
-        if n_other != n:
-            from s3formal.distance.plan import expand_geoms
-
-            other = [g for g in expand_geoms(list(other), n) if g is not None]
-        if box.lo.shape[0] != n:
-            box = _expand_box(box, n)
-    empty = box.empty
-    exact = torch.ones(n, dtype=torch.bool)
+    atoms = [g for g in geoms if g is not None]
+    static = cache is not None and all(_batch_of_one(g) for g in atoms)
+    if static and cache is not None and "split" in cache:
+        split = cache["split"]
+    else:
+        split = _split(lo, hi, atoms)
+        if static and cache is not None:
+            cache["split"] = split
+    if split is None:
+        return None
+    if split.free:  # no box at all: the shape's own closed form (its strict emptiness included), broadcast
+        return split.other[0].distance(s), torch.ones(n, dtype=torch.bool)
+    box, other = split.box, split.other
     if not other:
         d, _ = project_box(s, box.lo, box.hi)
-        return (torch.where(empty, math.inf, d) if bool(empty.any()) else d), exact
+        empty = split.empty
+        if empty.shape[0] == 1:
+            return (torch.full_like(d, math.inf) if bool(empty[0]) else d), torch.ones(n, dtype=torch.bool)
+        return torch.where(empty, math.inf, d), torch.ones(n, dtype=torch.bool)
+    n_other = other[0].bound.shape[0] if other[0].bound is not None else other[0].c.shape[0]  # type: ignore[union-attr]
+    if n_other != n:
+        from s3formal.distance.plan import expand_geoms
+
+        other = [g for g in expand_geoms(list(other), n) if g is not None]
+    if box.lo.shape[0] != n:
+        box = _expand_box(box, n)
+    empty = box.empty
+    exact = torch.ones(n, dtype=torch.bool)
     if box.strict:
         return None  # an open box side with another shape: the general machinery decides emptiness
     g = other[0]

@@ -11,6 +11,7 @@ import torch
 
 from s3formal.eval.compiler import Fn, FormulaCompiler, smooth_source, unpropagated_reads
 from s3formal.eval.inputs import Batch, make_batch
+from s3formal.lang import ir
 from s3formal.lang.resolve import Spec
 
 
@@ -64,6 +65,13 @@ class CompiledSpec:
         self._constraints = tuple(
             _Compiled(c.name, comp.margin(c.formula), comp.truth(c.formula), tuple(map(check_fn, k)))
             for c, k in zip(spec.constraints, keys, strict=True)
+        )
+        # a constraint that is one comparison: its margin is ``b - a`` of ``a <= b`` (or ``a - b`` of
+        # ``a >= b``), whose sign in floating point is the exact comparison's (a difference of two
+        # floats is 0 exactly when they are equal): its truth is the margin's sign
+        self._single = tuple(
+            c.formula.ops[0] if isinstance(c.formula, ir.Compare) and len(c.formula.ops) == 1 else None
+            for c in spec.constraints
         )
         # the spec's margin needs each distinct check once (constraints often read the same guarded input)
         self._spec_checks = tuple(map(check_fn, dict.fromkeys(k for ks in keys for k in ks)))
@@ -150,22 +158,33 @@ class CompiledSpec:
         b = self.batch(obs, objects)
         return spec_holds(self.verdicts(b), b.size)
 
-    def verdicts(self, b: Batch) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
-        """Per constraint: (holds, bad) for a prepared batch, without the rest of :meth:`evaluate`."""
+    def verdicts(
+        self, b: Batch, margins: dict[str, torch.Tensor] | None = None
+    ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """Per constraint: (holds, bad) for a prepared batch, without the rest of :meth:`evaluate`; with
+        ``margins``, each constraint's raw margin (NaN not yet -inf) is stored there too."""
         n = b.size
         out = {}
-        for c in self._constraints:
+        for c, op in zip(self._constraints, self._single, strict=True):
             raw = torch.broadcast_to(c.margin(b), (n,))
-            bad = torch.isnan(raw)
+            if margins is not None:
+                margins[c.name] = raw
+            # a sum that is not NaN has no NaN term: then no NaN test (one pass instead of two)
+            clean = not c.checks and not math.isnan(float(raw.sum()))
+            bad = torch.zeros(n, dtype=torch.bool) if clean else torch.isnan(raw)
             for check in c.checks:
                 bad = bad | torch.broadcast_to(check(b), (n,))
             # the margin is sound (rho > 0 holds, rho < 0 does not): the exact comparisons are needed
             # only where it is 0, so the truth is evaluated only when some state is there
-            holds = raw > 0
-            zero = raw == 0
-            if bool(zero.any()):
-                holds = holds | (zero & torch.broadcast_to(c.truth(b), (n,)))
-            out[c.name] = (holds & ~bad, bad)
+            if op is not None:  # the margin's sign is the truth (NaN: neither)
+                holds = raw >= 0 if op in ("<=", ">=") else raw > 0
+            else:
+                holds = raw > 0
+                zero = raw == 0
+                # any() of the bytes: a bool tensor's own any() is many times slower on the CPU
+                if n and bool(zero.view(torch.uint8).max()):
+                    holds = holds | (zero & torch.broadcast_to(c.truth(b), (n,)))
+            out[c.name] = (holds if clean else holds & ~bad, bad)
         return out
 
     def evaluate(self, obs: Any, objects: Mapping[str, Any] | None = None) -> Evaluation:
@@ -196,7 +215,11 @@ def spec_holds(verdicts: Mapping[str, tuple[torch.Tensor, torch.Tensor]], n: int
     does; everywhere for a spec without constraints."""
     if not verdicts:
         return torch.ones(n, dtype=torch.bool)
-    return torch.stack([h for h, _ in verdicts.values()]).all(dim=0)
+    parts = [h for h, _ in verdicts.values()]
+    out = parts[0]
+    for h in parts[1:]:
+        out = out & h
+    return out
 
 
 def _finish(

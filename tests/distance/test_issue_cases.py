@@ -158,3 +158,19 @@ def test_solver_failures_in_the_convex_part_are_warnings(monkeypatch: pytest.Mon
     monkeypatch.setattr(convex_mod, "SOLVERS", ("NOT_A_SOLVER",))
     d, _ = run("state p = obs[0:2]\nconstraint c : norm(p) <= 1 and p[0] * p[1] >= 0.3", [[2.0, 0.1]])
     assert d.warnings and not bool(d.exact[0]) and float(d.distance[0]) > 0
+
+
+def test_the_whole_is_never_nearer_than_an_exact_constraint_by_rounding() -> None:
+    """Constraint ``a``'s distance is read off its margin (one halfspace, no box), the whole spec's comes from
+    the halfspace cut by the bound of ``b`` (another closed form): the two round differently, about half
+    the time downwards, and the whole must still be at least each exact constraint's distance."""
+    text = "state p = obs[0:2]\nconstraint a : p[0] + 3 * p[1] <= 1\nconstraint b : p[0] <= 30\n"
+    de = DistanceEvaluator(parse_spec(text))
+    gen = torch.Generator().manual_seed(0)
+    obs = torch.rand(4000, 2, generator=gen, dtype=F64) * 10 - 5
+    r = de.distance(obs)
+    a = r.constraints["a"]
+    assert bool(a.exact.all()) and bool(r.exact.all())
+    assert bool((r.distance >= a.distance).all()) and bool((r.distance >= r.constraints["b"].distance).all())
+    # and the whole is the halfspace's distance (the bound of b never binds here), to rounding
+    assert torch.allclose(r.distance, a.distance, rtol=1e-14, atol=1e-15)
