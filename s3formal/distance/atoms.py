@@ -1,13 +1,15 @@
 """Atoms of a disjunct and their closed-form geometry, batched in torch.
 
 Each single comparison becomes ``g(s) <= 0`` over the state coordinates ``s`` (the state components the
-formula mentions). Local rules recognise three shapes, for which the distance to the atom's set and the
+formula mentions). Local rules recognise four shapes, for which the distance to the atom's set and the
 nearest point have closed forms:
 
 * halfspace ``w . s + c <= 0`` (``g`` affine in ``s``);
 * ball ``||A s + b||_p <= t`` and outside of a ball ``||A s + b||_p >= t``, for ``p`` in {1, 2, inf} (ball:
   {2, inf}), where ``A`` selects distinct coordinates (as ``pos - h`` does) and ``b``, ``t`` may depend on the
-  layout.
+  layout (a 2-norm plus or minus a parameter is moved to ``t``: ``norm(a) - 1 >= 0.5``);
+* outside of a cone ``||A s + b||_2 >= w . s + c`` (``1.75 * w < norm(a) - 1``;
+  :mod:`s3formal.distance.cone`).
 
 Every other atom is *general*: its distance is bounded below by 0 only, and no candidate point comes from it.
 The numbers (``w``, ``c``, ``A``, ``b``, ``t``) are read off by evaluating the affine parts at ``s = 0``
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 
 import torch
 
+from s3formal.distance.cone import project_outside_cone
 from s3formal.distance.ops import row_dot, row_norm
 from s3formal.eval.compiler import ExprCompiler
 from s3formal.eval.inputs import Batch
@@ -78,7 +81,8 @@ class AtomShape:
     """An atom ``g(s) <= 0`` classified by the local rules.
 
     ``kind`` is ``"halfspace"`` (``affine`` is g), ``"ball"`` / ``"outside"`` (``affine`` is the vector
-    ``A s + b`` inside the norm, ``bound`` is ``t``, ``p`` the order) or ``"general"``.
+    ``A s + b`` inside the norm, ``bound`` is ``t``, ``p`` the order), ``"cone"`` (``affine`` as for a ball,
+    ``bound`` the affine level ``w . s + c`` that the 2-norm is at least) or ``"general"``.
     """
 
     kind: str
@@ -109,6 +113,22 @@ def _norm_parts(e: ir.Expr) -> tuple[ir.Expr, float] | None:
     return None
 
 
+def _norm_plus(e: ir.Expr) -> tuple[ir.Expr, ir.Expr | None] | None:
+    """``e = norm(u) + r`` (the 2-norm of an affine ``u``, ``r`` affine, or None for no ``r``):
+    ``(u, r)``."""
+    if isinstance(e, ir.Call) and e.func == "norm":
+        parts = _norm_parts(e)
+        return (parts[0], None) if parts is not None and parts[1] == 2.0 else None
+    if isinstance(e, ir.BinOp) and e.op in "+-":
+        inner = _norm_plus(e.lhs)
+        if inner is not None and inner[1] is None and is_affine(e.rhs):
+            return inner[0], (e.rhs if e.op == "+" else ir.Neg(e.rhs))
+        inner = _norm_plus(e.rhs) if e.op == "+" else None
+        if inner is not None and inner[1] is None and is_affine(e.lhs):
+            return inner[0], e.lhs
+    return None
+
+
 def classify(a: ir.Compare) -> AtomShape:
     lo, hi = _sides(a)
     if is_affine(lo) and is_affine(hi):
@@ -118,6 +138,14 @@ def classify(a: ir.Compare) -> AtomShape:
         return AtomShape("ball", a, n_lo[0], hi, n_lo[1])
     if n_hi is not None and is_param(lo) and n_hi[1] in (1.0, 2.0, math.inf):
         return AtomShape("outside", a, n_hi[0], lo, n_hi[1])
+    plus = _norm_plus(hi)
+    if plus is not None and is_affine(lo):
+        # norm(u) + r >= lo: norm(u) >= lo - r, the outside of a ball (lo - r a parameter) or of a cone
+        level = lo if plus[1] is None else ir.BinOp("-", lo, plus[1])
+        return AtomShape("outside" if is_param(level) else "cone", a, plus[0], level, 2.0)
+    plus = _norm_plus(lo)
+    if plus is not None and plus[1] is not None and is_param(hi) and is_param(plus[1]):
+        return AtomShape("ball", a, plus[0], ir.BinOp("-", hi, plus[1]), 2.0)
     return AtomShape("general", a)
 
 
@@ -155,8 +183,9 @@ class AffineReader:
 
 @dataclass(frozen=True)
 class Geom:
-    """The numbers of one atom for a batch: ``kind`` halfspace (``w`` (B, n), ``c`` (B,)) or ball/outside
-    (``idx`` (B, K) selected coordinates, ``off`` (B, K), ``bound`` (B,), order ``p``)."""
+    """The numbers of one atom for a batch: ``kind`` halfspace (``w`` (B, n), ``c`` (B,)), ball/outside
+    (``idx`` (B, K) selected coordinates, ``off`` (B, K), ``bound`` (B,), order ``p``) or cone (``idx``,
+    ``off`` and the level ``w . s + c``)."""
 
     kind: str
     w: torch.Tensor | None = None
@@ -186,6 +215,8 @@ class Geom:
             if bool((wn > 0).all()):
                 return viol.clamp(min=0) / wn
             return self.project(s).dist
+        if self.kind == "cone":
+            return self.project(s).dist
         assert self.idx is not None and self.off is not None and self.bound is not None
         if self.p != 2.0:
             return self.project(s).dist
@@ -206,6 +237,8 @@ class Geom:
             return project_halfspace(s, self.w, self.c, self.strict)  # type: ignore[arg-type]
         if self.kind == "ball":
             return project_ball(s, self.idx, self.off, self.bound, self.p, self.strict)  # type: ignore[arg-type]
+        if self.kind == "cone":
+            return Projection(*project_outside_cone(s, self.idx, self.off, self.w, self.c, self.strict))  # type: ignore[arg-type]
         return project_outside(s, self.idx, self.off, self.bound, self.p)  # type: ignore[arg-type]
 
 

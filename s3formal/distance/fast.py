@@ -165,7 +165,7 @@ def fast_disjunct(
         assert g.w is not None and g.c is not None
         neg = torch.full_like(g.c, -math.inf)
         d, _, void = project_slab_box(s, g.w, neg, -g.c, box.lo, box.hi, (False, g.strict))
-    elif g.p != 2.0:
+    elif g.p != 2.0 or g.kind == "cone":
         return None
     elif g.kind == "ball":
         assert g.idx is not None and g.off is not None and g.bound is not None

@@ -112,7 +112,15 @@ class GroupPlan:
         self.affine_fns = [
             target.reader.compile(sh.affine) if sh.affine is not None else None for sh in self.shapes
         ]
-        self.bound_fns = [comp.expr(sh.bound, ())[0] if sh.bound is not None else None for sh in self.shapes]
+        self.bound_fns = [
+            comp.expr(sh.bound, ())[0] if sh.bound is not None and sh.kind != "cone" else None
+            for sh in self.shapes
+        ]
+        # a cone's level is affine in the state: read like a halfspace
+        self.level_fns = [
+            target.reader.compile(sh.bound) if sh.kind == "cone" and sh.bound is not None else None
+            for sh in self.shapes
+        ]
         self.static = [_static(sh.affine) and _static(sh.bound) for sh in self.shapes]
         self.constant = [sh.affine is not None and constant_coefficients(sh.affine) for sh in self.shapes]
         self._static_geoms: dict[int, Geom | None] = {}
@@ -151,6 +159,10 @@ class GroupPlan:
                 self._fixed[i] = (mat[:1].clone(), None if idx is None else idx[:1].clone())
         if idx is None:
             return None
+        level = self.level_fns[i]
+        if level is not None:
+            w, c = self.target.reader.read(level, b)
+            return Geom("cone", w=w[:, 0, :], c=c[:, 0], idx=idx, off=off, p=2.0, strict=sh.strict)
         assert bfn is not None  # ball and outside atoms always have a bound
         bound = torch.broadcast_to(bfn(b), (n,)).to(self.target.dtype)
         return Geom(sh.kind, idx=idx, off=off, bound=bound, p=sh.p, strict=sh.strict)
