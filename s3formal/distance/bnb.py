@@ -33,6 +33,10 @@ from s3formal.lang import ir
 
 NODE_BUDGET = 4000
 TIGHT = 1e-9
+BALL_MARGIN = 1e-6
+"""With a ball in a node, its open set counts as empty unless its strict rows and balls can all be met
+with this much slack (relative): above the ball solver's accuracy (about 1e-8), so a set thinner than this
+counts as empty."""
 
 
 @dataclass(frozen=True)
@@ -151,8 +155,49 @@ class _Search:
                 if math.isnan(hit[0]):  # the solver failed: the node is dropped, and nothing is exact
                     self.failed = True
                     hit = (math.inf, None)
+            # with a ball, a strict row or ball may leave the set empty though its closure is not
+            opened = any(self.p.strict[i] for i in committed if i in self.p.balls) or bool(strict.any())
+            if (
+                balls
+                and opened
+                and hit[1] is not None
+                and not self._open_meets(hit[1], a, b, strict, committed)
+            ):
+                hit = (math.inf, None)
             self.cache[committed] = hit
         return hit
+
+    def _open_meets(
+        self, x: np.ndarray, a: np.ndarray, b: np.ndarray, strict: np.ndarray, committed: frozenset[int]
+    ) -> bool:
+        """Whether the node's set (its strict rows and balls open) is not empty, given the nearest point
+        ``x`` of its closure: then its distance is the closure's (a convex set). ``x`` itself may lie in
+        it; else the deepest point of the set must meet its strict rows and balls with a slack above
+        ``BALL_MARGIN`` (:func:`s3formal.distance.polytope.interior_margin`)."""
+        mine = [i for i in sorted(committed) if i in self.p.balls]
+        if self._inside(x, a, b, strict, mine):
+            return True
+        balls = [(*self.p.balls[i], bool(self.p.strict[i])) for i in mine]
+        tau = polytope.interior_margin(a, b, strict, balls)
+        if math.isnan(tau):  # unsolved: the node is dropped, and nothing is exact
+            self.failed = True
+            return False
+        size = 1.0 + max((abs(t) for _, _, t, _ in balls), default=0.0)
+        return tau > BALL_MARGIN * size
+
+    def _inside(
+        self, x: np.ndarray, a: np.ndarray, b: np.ndarray, strict: np.ndarray, mine: list[int]
+    ) -> bool:
+        """Whether ``x`` satisfies the rows and the balls ``mine`` exactly (strict ones strictly)."""
+        rows = a @ x
+        if not bool(np.where(strict, rows < b, rows <= b).all()):
+            return False
+        for i in mine:
+            j, c, t = self.p.balls[i]
+            r = float(np.linalg.norm(x[j] - c))
+            if not (r < t if self.p.strict[i] else r <= t):
+                return False
+        return True
 
     def run(self, budget: int) -> tuple[float, float]:
         """(upper bound, lower bound) of the distance."""

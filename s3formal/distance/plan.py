@@ -94,10 +94,9 @@ class GroupPlan:
         self.tree: Tree = build_tree(formula, self.index)
         self.atoms = list(self.index)
         self.shapes = [classify(a) for a in self.atoms]
-        # the branch and bound takes halfspaces and (closed) 2-norm balls
+        # the branch and bound takes halfspaces and 2-norm balls (closed or open)
         self.polyhedral = all(
-            sh.kind == "halfspace" or (sh.kind == "ball" and sh.p == 2.0 and not sh.strict)
-            for sh in self.shapes
+            sh.kind == "halfspace" or (sh.kind == "ball" and sh.p == 2.0) for sh in self.shapes
         )
         try:
             disjuncts: list[Disjunct] | None = dnf(formula, dnf_limit)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import numpy as np
 from scipy.optimize import nnls
@@ -101,12 +102,24 @@ def project_with_balls(
     by cvxpy (Clarabel at tight tolerances); ``inf`` and None when empty, NaN and None when unsolved."""
     import cvxpy as cp
 
-    from s3formal.distance import convex
-
     x = cp.Variable(s.shape[0])
     cons = [a @ x <= b] if a.shape[0] else []
     cons += [cp.norm(x[idx] - c, 2) <= t for idx, c, t in balls]
     prob = cp.Problem(cp.Minimize(cp.norm(x - s, 2)), cons)
+    status = _solve(prob)
+    if status == "optimal" and x.value is not None:
+        point = np.asarray(x.value, dtype=float)
+        return float(np.linalg.norm(point - s)), point
+    return (math.inf, None) if status == "infeasible" else (math.nan, None)
+
+
+def _solve(prob: Any) -> str:
+    """Solve a cvxpy problem with each installed solver and option set in turn, until one says
+    ``optimal`` or ``infeasible``; ``failed`` when none does."""
+    import cvxpy as cp
+
+    from s3formal.distance import convex
+
     tries = [(name, o) for name in convex.SOLVERS for o in convex.OPTIONS.get(name, ({},))]
     for name, options in tries:
         if name not in cp.installed_solvers():
@@ -117,9 +130,32 @@ def project_with_balls(
                 prob.solve(solver=name, **options)
         except cp.error.SolverError:
             continue
-        if prob.status == cp.OPTIMAL and x.value is not None:
-            point = np.asarray(x.value, dtype=float)
-            return float(np.linalg.norm(point - s)), point
+        if prob.status == cp.OPTIMAL:
+            return "optimal"
         if prob.status == cp.INFEASIBLE:
-            return math.inf, None
-    return math.nan, None
+            return "infeasible"
+    return "failed"
+
+
+def interior_margin(
+    a: np.ndarray,
+    b: np.ndarray,
+    strict: np.ndarray,
+    balls: list[tuple[np.ndarray, np.ndarray, float, bool]],
+) -> float:
+    """How deep inside its strict parts the set ``{a x <= b}`` with 2-norm balls ``||x[idx] - c|| <= t``
+    (``(idx, c, t, strict)``) can be: the largest ``tau <= 1`` with every strict row and ball met with
+    slack ``tau`` (rows normalised), the others as they are, by cvxpy. The open set is not empty exactly
+    when this is positive. ``-inf`` when even the closure is empty, NaN when unsolved."""
+    import cvxpy as cp
+
+    x, tau = cp.Variable(a.shape[1]), cp.Variable()
+    norms = np.linalg.norm(a, axis=1)
+    slack = np.where(strict, norms, 0.0)
+    cons = [a @ x + slack * tau <= b, tau <= 1] if a.shape[0] else [tau <= 1]
+    cons += [cp.norm(x[idx] - c, 2) + (tau if open_ else 0) <= t for idx, c, t, open_ in balls]
+    prob = cp.Problem(cp.Maximize(tau), cons)
+    status = _solve(prob)
+    if status == "optimal" and tau.value is not None:
+        return float(tau.value)
+    return -math.inf if status == "infeasible" else math.nan

@@ -156,3 +156,74 @@ def test_a_failed_ball_solve_makes_the_answer_inexact(monkeypatch: pytest.Monkey
     )
     assert not bool(bad.exact.any())
     assert float(bad.distance[0]) >= float(good.distance[0]) - 1e-12  # still a sound upper bound
+
+
+def _boxes_and_ball(s: np.ndarray, obst: np.ndarray, centre: list[float], t: float, strict: bool) -> float:
+    """The enumerated DNF of 'outside every inf-norm obstacle and in the ball': every choice of a face per
+    obstacle is a box, cut by the ball: the closed form of a ball in a box (closed.py, not the search)."""
+    from s3formal.distance.closed import project_ball_box
+
+    los, his = [], []
+    for faces in itertools.product(range(4), repeat=len(obst)):
+        lo, hi = np.full(2, -3.0), np.full(2, 3.0)
+        for o, f in zip(obst, faces, strict=True):
+            axis, upper = divmod(f, 2)
+            if upper:
+                lo[axis] = max(lo[axis], o[axis] + 0.5)
+            else:
+                hi[axis] = min(hi[axis], o[axis] - 0.5)
+        los.append(lo)
+        his.append(hi)
+    m = len(los)
+    lo_t, hi_t = torch.tensor(np.array(los)), torch.tensor(np.array(his))
+    d, _, empty = project_ball_box(
+        torch.tensor(s).expand(m, -1),
+        torch.arange(2).expand(m, -1),
+        torch.tensor(centre, dtype=F64).expand(m, -1),
+        torch.full((m,), t, dtype=F64),
+        lo_t,
+        hi_t,
+        strict,
+    )
+    d = torch.where(empty | (lo_t > hi_t).any(-1), math.inf, d)
+    return float(d.min())
+
+
+@pytest.mark.parametrize("op", ["<", "<="])
+def test_balls_open_or_closed_in_the_search_match_the_enumerated_dnf(op: str) -> None:
+    """Four inf-norm obstacles (4^4 = 256 disjuncts: past the fast path, so the branch and bound) and a
+    2-norm ball, strict or not: the search's exact answers equal the enumeration's closed forms."""
+    text = (
+        "state p = obs[0:2] in [-3, 3]\nobjects obst : vec2[*]\n"
+        f"constraint c : (forall o in obst: norm(p - o, inf) >= 0.5) and norm(p - [0.25, 0]) {op} 1.2\n"
+    )
+    rng = np.random.default_rng(3)
+    obst = rng.uniform(-1, 1, size=(4, 2))
+    states = np.concatenate([obst + rng.uniform(-0.3, 0.3, size=(4, 2)), rng.uniform(-2.5, 2.5, size=(8, 2))])
+    de = DistanceEvaluator(parse_spec(text))
+    assert de._targets["c"].plans((4,), de.dnf_limit).polyhedral
+    r = de.distance(torch.tensor(states, dtype=F64), {"obst": obst.tolist()})
+    assert bool(r.exact.all())
+    for i, s in enumerate(states):
+        want = _boxes_and_ball(s, obst, [0.25, 0.0], 1.2, op == "<")
+        assert float(r.distance[i]) == pytest.approx(want, abs=1e-7), s.tolist()
+
+
+@pytest.mark.parametrize(
+    ("body", "want"),
+    [
+        ("p[0] <= 1 and norm(p - [2, 0]) < 1", math.inf),  # the open ball only touches the halfplane
+        ("p[0] <= 1 and norm(p - [2, 0]) <= 1", 0.5),  # the closed one meets it at (1, 0)
+        ("p[0] > 1 and norm(p) <= 1", math.inf),  # an open halfplane touching a closed ball
+        ("p[0] <= 1.5 and norm(p - [2, 0]) < 1", 0.5),  # a lens: its closure's distance
+    ],
+)
+def test_open_sets_that_only_touch_are_empty_in_the_search(body: str, want: float) -> None:
+    far = [[10.0, 10.0], [-10.0, 10.0], [10.0, -10.0], [-10.0, -10.0]]  # 256 disjuncts, never binding
+    text = (
+        "state p = obs[0:2] in [-20, 20]\nobjects obst : vec2[*]\n"
+        f"constraint c : (forall o in obst: norm(p - o, inf) >= 0.5) and {body}\n"
+    )
+    r = DistanceEvaluator(parse_spec(text)).distance(torch.tensor([[0.5, 0.0]], dtype=F64), {"obst": far})
+    assert bool(r.exact[0])
+    assert float(r.distance[0]) == (want if math.isinf(want) else pytest.approx(want, abs=1e-7))
