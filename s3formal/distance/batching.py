@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from s3formal.distance.atoms import Geom, Projection
 from s3formal.distance.convex import ConvexDisjunct
 from s3formal.eval.inputs import Batch, SetValue
 from s3formal.lang.resolve import Spec
@@ -74,3 +75,30 @@ def layout_values(convex: ConvexDisjunct, b: Batch) -> dict[tuple[str, int], np.
         t = torch.broadcast_to(t, (b.size,) + tuple(t.shape[1:]))
         out[(name, idx)] = t.detach().numpy().astype(np.float64)
     return out
+
+
+def project_all(geoms: list[Geom], s: torch.Tensor) -> list[Projection]:
+    """Each atom's projection of ``s`` (B, n) (every geom with a batch of B), the atoms of one kind, order,
+    strictness and size in one batched call (a torch call's fixed cost dominates for small batches)."""
+    out: list[Projection | None] = [None] * len(geoms)
+    groups: dict[tuple[object, ...], list[int]] = {}
+    for i, g in enumerate(geoms):
+        size = None if g.idx is None else g.idx.shape[-1]
+        groups.setdefault((g.kind, g.p, g.strict, size), []).append(i)
+    n = s.shape[0]
+    for members in groups.values():
+        if len(members) == 1:
+            out[members[0]] = geoms[members[0]].project(s)
+            continue
+        mine = [geoms[i] for i in members]
+
+        def cat(field: str, mine: list[Geom] = mine) -> torch.Tensor | None:
+            parts = [getattr(g, field) for g in mine]
+            return None if parts[0] is None else torch.cat(parts)
+
+        g0 = mine[0]
+        merged = Geom(g0.kind, cat("w"), cat("c"), cat("idx"), cat("off"), cat("bound"), g0.p, g0.strict)
+        proj = merged.project(s.repeat(len(mine), 1))
+        for j, i in enumerate(members):
+            out[i] = Projection(proj.dist[j * n : (j + 1) * n], proj.point[j * n : (j + 1) * n])
+    return [p for p in out if p is not None]

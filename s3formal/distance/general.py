@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from s3formal.distance.atoms import Geom, Projection, circle_intersections, outside_directions
-from s3formal.distance.batching import layout_values, repeat, rows_of, tile, with_state
+from s3formal.distance.batching import layout_values, project_all, repeat, rows_of, tile, with_state
 from s3formal.distance.plan import DisjunctPlan, Target
 from s3formal.distance.verify import VERIFY_TOL, nudged
 from s3formal.errors import SolverError
@@ -44,7 +44,9 @@ class Stages:
         """(UB, LB) of one disjunct for every state of the group, in stages: the atoms' own projections
         (enough for most states: their UB meets their LB), then boundary points and alternating
         projections, then a local search, each stage only for the states still uncertain."""
-        atom_proj = [g.project(s) if g is not None else None for g in geoms]
+        have = [g for g in geoms if g is not None]
+        projected = iter(project_all(have, s))
+        atom_proj = [next(projected) if g is not None else None for g in geoms]
         box = self._box_projection(t, s)
         known = [p for p in atom_proj if p is not None] + [box]
         lb = torch.stack([p.dist for p in known]).amax(0)
@@ -290,8 +292,11 @@ class Stages:
         rows = torch.arange(s.shape[0])
         known = [g for g in geoms if g is not None]
         for _ in range(ALTERNATING_ROUNDS):
-            projs = [g.project(point) for g in known] + [self._box_projection(t, point)]
+            projs = project_all(known, point) + [self._box_projection(t, point)]
             d = torch.stack([p.dist for p in projs])  # (sets, B)
+            if not bool((d.nan_to_num(nan=1.0) > 0).any()):  # in every set already: no later round moves
+                out.append(point)
+                break
             pts = torch.stack([p.point for p in projs])  # (sets, B, n)
             pick = pts[d.nan_to_num(nan=-1.0).argmax(0), rows]
             point = torch.where(torch.isnan(pick), point, pick)
@@ -343,11 +348,15 @@ class Stages:
         # a point on a boundary may miss the set by rounding, and a point on a strict atom's boundary is
         # not in its set, which may be just beyond it: each candidate is taken a little further on
         # (about 2e-11 relative: far inside the exactness tolerance)
-        cands = [torch.where(torch.isnan(c), c, nudged(s, torch.where(torch.isnan(c), s, c))) for c in cands]
+        if not cands:
+            return best, point
+        stacked = torch.stack(cands)  # (K, B, n): nudged all at once
+        missing = torch.isnan(stacked)
+        stacked = torch.where(missing, stacked, nudged(s, torch.where(missing, s, stacked)))
+        stacked = torch.maximum(torch.minimum(stacked, hi), lo)  # into the domain (NaN stays NaN)
         per_call = max(1, VERIFY_ROWS // max(b.size, 1))
         for start in range(0, len(cands), per_call):
-            chunk = torch.stack(cands[start : start + per_call])  # (k, B, n)
-            chunk = torch.maximum(torch.minimum(chunk, hi), lo)  # into the domain (NaN stays NaN)
+            chunk = stacked[start : start + per_call]  # (k, B, n)
             k = chunk.shape[0]
             ok = self._feasible(plan, t, tile(b, k), chunk.reshape(k * b.size, -1)).reshape(k, b.size)
             d = torch.linalg.vector_norm(torch.where(torch.isnan(chunk), s, chunk) - s, dim=-1)
