@@ -249,9 +249,9 @@ def graded_reward_share(steps: int) -> None:
             pick = torch.rand(steps, generator=gen) < 0.3
             jitter = (torch.rand(int(pick.sum()), 2, generator=gen, dtype=torch.float64) - 0.5) * 0.2
             obs_t[pick, 0:2] = objs["hazards"][pick, 0] + jitter
-        reward(obs_t, objs)  # warm: normal forms and compiled functions for this layout
+        reward(obs_t, objs, per_constraint=False)  # warm: normal forms and compiled functions
         t0 = time.perf_counter()
-        r = reward(obs_t, objs)
+        r = reward(obs_t, objs, per_constraint=False)  # as training calls it: the spec's distance only
         t_rew = time.perf_counter() - t0
         viol = float((r.reward < 1).double().mean())
         print(
