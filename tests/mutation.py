@@ -493,6 +493,27 @@ MUTANTS: tuple[Mutant, ...] = (
         DIST,
     ),
     _m(
+        "distance/direct-without-scale",
+        "distance/core.py",
+        "k = 1.0 / wn if wn > 0 else None",
+        "k = 1.0 if wn > 0 else None",
+        DIST,
+    ),
+    _m(
+        "distance/open-ball-never-empty",
+        "distance/bnb.py",
+        "return tau > BALL_MARGIN * size",
+        "return True",
+        DIST,
+    ),
+    _m(
+        "distance/cone-level-sign",
+        "distance/cone.py",
+        "num = level - row_dot(y0, u)",
+        "num = level + row_dot(y0, u)",
+        DIST,
+    ),
+    _m(
         "distance/bnb-not-best-first",
         "distance/bnb.py",
         "node = heapq.heappop(heap)",
