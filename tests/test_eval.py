@@ -240,3 +240,23 @@ def test_take_layouts_and_take_batch_select_rows() -> None:
     tb = take_batch(b, torch.tensor([1]), torch.ones(1, 2))
     assert tb.obs.tolist() == [[1.0, 1.0]] and tb.objects["goal"].tolist() == [[2.0, 3.0]]
     assert tb.objects["shared"] is b.objects["shared"] and tb.sets["hs"].mask.tolist() == [[True, True]]
+
+
+def test_the_truth_of_a_comparison_or_chain_is_its_margins_sign() -> None:
+    """``holds`` (which, for a comparison or a chain of comparisons all strict or all not, is the sign of
+    the margin) equals the exact comparisons of ``evaluate``, on the boundaries, signed zeros, infinities,
+    NaN, tiny differences and a chain mixing ``<`` and ``<=`` (whose margin's sign does not decide)."""
+    cs = CompiledSpec(
+        parse_spec(
+            "state x = obs[0]\nstate y = obs[1]\n"
+            "constraint a : x <= y\nconstraint b : x > y\nconstraint c : -1 <= x <= y\n"
+            "constraint d : x < y < 1\nconstraint e : x <= y < 1\nconstraint f : 0.1 * x + 0.2 >= y\n"
+        )
+    )
+    vals = [-math.inf, -1.0, -5e-324, -0.0, 0.0, 5e-324, 0.3, 1.0 - 2**-53, 1.0, 1e308, math.inf, math.nan]
+    obs = torch.tensor([[x, y] for x in vals for y in vals + [0.1 * x + 0.2]], dtype=torch.float64)
+    ev = cs.evaluate(obs)
+    assert torch.equal(cs.holds(obs), ev.holds)
+    b = cs.batch(obs)
+    for name, (holds, _) in cs.verdicts(b).items():
+        assert torch.equal(holds, ev.constraints[name].holds), name

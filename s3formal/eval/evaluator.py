@@ -66,13 +66,11 @@ class CompiledSpec:
             _Compiled(c.name, comp.margin(c.formula), comp.truth(c.formula), tuple(map(check_fn, k)))
             for c, k in zip(spec.constraints, keys, strict=True)
         )
-        # a constraint that is one comparison: its margin is ``b - a`` of ``a <= b`` (or ``a - b`` of
-        # ``a >= b``), whose sign in floating point is the exact comparison's (a difference of two
-        # floats is 0 exactly when they are equal): its truth is the margin's sign
-        self._single = tuple(
-            c.formula.ops[0] if isinstance(c.formula, ir.Compare) and len(c.formula.ops) == 1 else None
-            for c in spec.constraints
-        )
+        # a constraint that is one comparison (or a chain of them, all strict or all not): its margin is
+        # ``b - a`` of ``a <= b`` (or ``a - b`` of ``a >= b``; a chain: the min of its links), whose sign
+        # in floating point is the exact comparison's (a difference of two floats is 0 exactly when they
+        # are equal): its truth is the margin's sign
+        self._single = tuple(_sign_decides(c.formula) for c in spec.constraints)
         # the spec's margin needs each distinct check once (constraints often read the same guarded input)
         self._spec_checks = tuple(map(check_fn, dict.fromkeys(k for ks in keys for k in ks)))
         self._smooth: dict[float, tuple[Fn, ...]] = {}
@@ -177,7 +175,7 @@ class CompiledSpec:
             # the margin is sound (rho > 0 holds, rho < 0 does not): the exact comparisons are needed
             # only where it is 0, so the truth is evaluated only when some state is there
             if op is not None:  # the margin's sign is the truth (NaN: neither)
-                holds = raw >= 0 if op in ("<=", ">=") else raw > 0
+                holds = raw >= 0 if op == "closed" else raw > 0
             else:
                 holds = raw > 0
                 zero = raw == 0
@@ -208,6 +206,17 @@ class CompiledSpec:
             margin = torch.full((n,), math.inf, dtype=self.dtype)
             bad = torch.zeros(n, dtype=torch.bool)
         return Evaluation(holds, margin, in_domain(self.spec, b), bad, results, bad_inputs(self.spec, b))
+
+
+def _sign_decides(f: ir.Formula) -> str | None:
+    """For a comparison (or a chain) whose operators are all non-strict: ``closed`` (it holds exactly when
+    its margin is >= 0); all strict: ``open`` (> 0); otherwise None (the margin's sign does not decide)."""
+    if not isinstance(f, ir.Compare):
+        return None
+    strict = {op in ("<", ">") for op in f.ops}
+    if len(strict) != 1:
+        return None
+    return "open" if strict.pop() else "closed"
 
 
 def spec_holds(verdicts: Mapping[str, tuple[torch.Tensor, torch.Tensor]], n: int) -> torch.Tensor:
