@@ -94,10 +94,9 @@ class GroupPlan:
         self.tree: Tree = build_tree(formula, self.index)
         self.atoms = list(self.index)
         self.shapes = [classify(a) for a in self.atoms]
-        # the branch and bound takes halfspaces and (closed) 2-norm balls
+        # the branch and bound takes halfspaces and 2-norm balls (closed or open)
         self.polyhedral = all(
-            sh.kind == "halfspace" or (sh.kind == "ball" and sh.p == 2.0 and not sh.strict)
-            for sh in self.shapes
+            sh.kind == "halfspace" or (sh.kind == "ball" and sh.p == 2.0) for sh in self.shapes
         )
         try:
             disjuncts: list[Disjunct] | None = dnf(formula, dnf_limit)
@@ -112,7 +111,15 @@ class GroupPlan:
         self.affine_fns = [
             target.reader.compile(sh.affine) if sh.affine is not None else None for sh in self.shapes
         ]
-        self.bound_fns = [comp.expr(sh.bound, ())[0] if sh.bound is not None else None for sh in self.shapes]
+        self.bound_fns = [
+            comp.expr(sh.bound, ())[0] if sh.bound is not None and sh.kind != "cone" else None
+            for sh in self.shapes
+        ]
+        # a cone's level is affine in the state: read like a halfspace
+        self.level_fns = [
+            target.reader.compile(sh.bound) if sh.kind == "cone" and sh.bound is not None else None
+            for sh in self.shapes
+        ]
         self.static = [_static(sh.affine) and _static(sh.bound) for sh in self.shapes]
         self.constant = [sh.affine is not None and constant_coefficients(sh.affine) for sh in self.shapes]
         self._static_geoms: dict[int, Geom | None] = {}
@@ -151,6 +158,10 @@ class GroupPlan:
                 self._fixed[i] = (mat[:1].clone(), None if idx is None else idx[:1].clone())
         if idx is None:
             return None
+        level = self.level_fns[i]
+        if level is not None:
+            w, c = self.target.reader.read(level, b)
+            return Geom("cone", w=w[:, 0, :], c=c[:, 0], idx=idx, off=off, p=2.0, strict=sh.strict)
         assert bfn is not None  # ball and outside atoms always have a bound
         bound = torch.broadcast_to(bfn(b), (n,)).to(self.target.dtype)
         return Geom(sh.kind, idx=idx, off=off, bound=bound, p=sh.p, strict=sh.strict)
