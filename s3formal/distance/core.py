@@ -69,12 +69,21 @@ class DistanceResult:
 class DistanceEvaluator:
     """Distances of a spec's constraints (and of the whole spec) for batches of states and layouts."""
 
-    def __init__(self, spec: Spec, dtype: torch.dtype = torch.float64, dnf_limit: int = 256) -> None:
+    def __init__(
+        self,
+        spec: Spec,
+        dtype: torch.dtype = torch.float64,
+        dnf_limit: int = 256,
+        compiled: CompiledSpec | None = None,
+    ) -> None:
+        """``compiled``: the spec's :class:`CompiledSpec` of ``dtype`` when the caller has it (compiled once
+        per run); else the evaluator compiles its own."""
         self.spec = spec
         self.dtype = dtype
         self.dnf_limit = dnf_limit
         self.node_budget = bnb.NODE_BUDGET
-        self.compiled = CompiledSpec(spec, dtype)
+        reuse = compiled is not None and compiled.spec is spec and compiled.dtype == dtype
+        self.compiled = compiled if compiled is not None and reuse else CompiledSpec(spec, dtype)
         self._stages = Stages(spec, dtype)
         self._targets = {
             c.name: Target(spec, c.formula, c.states, dtype, f"constraint '{c.name}' (line {c.span.line})")

@@ -71,7 +71,7 @@ class ConstraintReward:
         if self.config.mode == "graded":
             from s3formal.distance.core import DistanceEvaluator
 
-            self._distance = DistanceEvaluator(self.spec, dtype)
+            self._distance = DistanceEvaluator(self.spec, dtype, compiled=self.compiled)
 
     def __call__(
         self, obs: Any, objects: Mapping[str, Any] | None = None, per_constraint: bool = True
