@@ -245,48 +245,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr")
         ):
             setattr(out, k, v)
-    if not isinstance(out.env_id, str) or not out.env_id:
-        raise ConfigError("env_id: must be a gymnasium environment id")
-    for name in (
-        "total_steps",
-        "num_envs",
-        "num_steps",
-        "update_epochs",
-        "num_minibatches",
-        "cg_iters",
-        "backtrack_iters",
-        "critic_epochs",
-        "checkpoint_every",
-        "lookahead_samples",
-        "lookahead_horizon",
-    ):
-        _positive_int(out, name)
-    _positive_int(out, "seed", minimum=0)
-    _positive_int(out, "threads", minimum=0)
-    _real(out, "lr", 0.0, lo_open=True)
-    _real(out, "gamma", 0.0, 1.0)
-    _real(out, "gae_lambda", 0.0, 1.0)
-    for name in ("max_grad_norm", "clip_coef", "max_kl", "cg_damping", "constraint_scale"):
-        _real(out, name, 0.0, lo_open=True)
-    _real(out, "backtrack_coef", 0.0, 1.0, lo_open=True)
-    for name in (
-        "ent_coef",
-        "vf_coef",
-        "cost_limit",
-        "lagrangian_init",
-        "lagrangian_lr",
-        "pid_kp",
-        "pid_ki",
-        "pid_kd",
-        "constraint_weight",
-        "model_beta",
-        "constraint_shift",
-        "slow_reward_warning",
-    ):
-        _real(out, name, 0.0)
-    for name in ("target_kl", "model_lr", "model_max_grad_norm"):
-        if getattr(out, name) is not None:
-            _real(out, name, 0.0, lo_open=True)
+    _check_numbers(out)
     if out.batch_size % out.num_minibatches:
         raise ConfigError(
             f"num_minibatches: {out.num_minibatches} does not divide the batch num_envs * num_steps = "
@@ -331,3 +290,49 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"got {out.constraint_reward!r}"
         )
     return out
+
+
+def _check_numbers(out: TrainConfig) -> None:
+    """The environment id and every numeric field in its range (a :class:`ConfigError` naming it)."""
+    if not isinstance(out.env_id, str) or not out.env_id:
+        raise ConfigError("env_id: must be a gymnasium environment id")
+    for name in (
+        "total_steps",
+        "num_envs",
+        "num_steps",
+        "update_epochs",
+        "num_minibatches",
+        "cg_iters",
+        "backtrack_iters",
+        "critic_epochs",
+        "checkpoint_every",
+        "lookahead_samples",
+        "lookahead_horizon",
+    ):
+        _positive_int(out, name)
+    _positive_int(out, "seed", minimum=0)
+    _positive_int(out, "threads", minimum=0)
+    _real(out, "lr", 0.0, lo_open=True)
+    _real(out, "gamma", 0.0, 1.0)
+    _real(out, "gae_lambda", 0.0, 1.0)
+    for name in ("max_grad_norm", "clip_coef", "max_kl", "cg_damping", "constraint_scale"):
+        _real(out, name, 0.0, lo_open=True)
+    _real(out, "backtrack_coef", 0.0, 1.0, lo_open=True)
+    for name in (
+        "ent_coef",
+        "vf_coef",
+        "cost_limit",
+        "lagrangian_init",
+        "lagrangian_lr",
+        "pid_kp",
+        "pid_ki",
+        "pid_kd",
+        "constraint_weight",
+        "model_beta",
+        "constraint_shift",
+        "slow_reward_warning",
+    ):
+        _real(out, name, 0.0)
+    for name in ("target_kl", "model_lr", "model_max_grad_norm"):
+        if getattr(out, name) is not None:
+            _real(out, name, 0.0, lo_open=True)

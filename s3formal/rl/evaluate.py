@@ -48,7 +48,6 @@ def evaluate_run(
     import s3formal.envs  # noqa: F401
     from s3formal.rl.config import TrainConfig, resolve
     from s3formal.rl.constraint import stack_objects
-    from s3formal.rl.motion import LayoutMotion
     from s3formal.rl.train import load_policy
 
     if episodes < 1:
@@ -70,28 +69,7 @@ def evaluate_run(
     sat_steps, total_steps = 0, 0
     try:
         for ep in range(episodes):
-            raw, info = env.reset(seed=seed + ep)
-            motion = LayoutMotion()  # the moving objects' velocities, for the look-ahead filter
-            motion.observe({k: np.asarray(v)[None] for k, v in _objects(info).items()})
-            states, layouts = [], []
-            ret = cost = 0.0
-            goal_met, done = False, False
-            while not done:
-                raw_t = torch.as_tensor(np.asarray(raw, dtype=np.float32))[None]
-                obs = norm(raw_t)
-                layout = {k: np.asarray(v)[None] for k, v in _objects(info).items()}
-                with torch.no_grad():
-                    a = algo.policy_actions(
-                        obs, raw_t, layout, True, use_filter=use_filter, velocity=motion.velocity
-                    )
-                raw, r, term, trunc, info = env.step(algo.to_env(a)[0])
-                done = bool(term or trunc)
-                ret += float(r)
-                cost += float(info.get("cost", 0.0))
-                goal_met = goal_met or bool(info.get("goal_met", False))
-                states.append(np.asarray(raw, dtype=np.float64))
-                layouts.append({k: np.asarray(v)[None] for k, v in _objects(info).items()})
-                motion.observe(layouts[-1])
+            states, layouts, ret, cost, goal_met, info = _play(env, seed + ep, algo, norm, use_filter)
             batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
             objects = stack_objects(spec, layouts)
             holds = spec.evaluate(batch, objects).holds
@@ -122,6 +100,37 @@ def evaluate_run(
         "success_rate": float(np.mean(successes)) if successes else None,
         "lookahead": cfg.lookahead if use_filter else "off",
     }
+
+
+def _play(
+    env: Any, seed: int, algo: Any, norm: Any, use_filter: bool
+) -> tuple[list[np.ndarray], list[dict[str, Any]], float, float, bool, dict[str, Any]]:
+    """One deterministic episode: the states after each step and their layouts, the return, the env's
+    cost, whether the goal was met and the last step's info."""
+    from s3formal.rl.motion import LayoutMotion
+
+    raw, info = env.reset(seed=seed)
+    motion = LayoutMotion()  # the moving objects' velocities, for the look-ahead filter
+    motion.observe({k: np.asarray(v)[None] for k, v in _objects(info).items()})
+    states: list[np.ndarray] = []
+    layouts: list[dict[str, Any]] = []
+    ret = cost = 0.0
+    goal_met, done = False, False
+    while not done:
+        raw_t = torch.as_tensor(np.asarray(raw, dtype=np.float32))[None]
+        obs = norm(raw_t)
+        layout = {k: np.asarray(v)[None] for k, v in _objects(info).items()}
+        with torch.no_grad():
+            a = algo.policy_actions(obs, raw_t, layout, True, use_filter=use_filter, velocity=motion.velocity)
+        raw, r, term, trunc, info = env.step(algo.to_env(a)[0])
+        done = bool(term or trunc)
+        ret += float(r)
+        cost += float(info.get("cost", 0.0))
+        goal_met = goal_met or bool(info.get("goal_met", False))
+        states.append(np.asarray(raw, dtype=np.float64))
+        layouts.append({k: np.asarray(v)[None] for k, v in _objects(info).items()})
+        motion.observe(layouts[-1])
+    return states, layouts, ret, cost, goal_met, info
 
 
 def _episode_cost(

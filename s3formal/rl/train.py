@@ -199,11 +199,7 @@ def train(
     (``out/tensorboard``; without the tensorboard package a :class:`ConfigError` says so before training
     starts), the checkpoints, then ``callbacks``."""
     run_dir = RunDir(cfg.out)
-    logs: list[Callback] = [CsvLog(), JsonlLog()]
-    if tensorboard:
-        logs.append(TensorBoardLog())
-    if progress:
-        logs.append(ProgressLog(progress_every))
+    logs = _logs(tensorboard, progress, progress_every)
     cfg, source = _resolve_run(cfg, run_dir, resume)
     checkpointer = Checkpointer(cfg.checkpoint_every)
     hooks = [*logs, checkpointer, *(callbacks or [])]
@@ -215,16 +211,7 @@ def train(
     torch.manual_seed(cfg.seed)
     envs = make_vec_env(cfg.env_id, cfg.num_envs, cfg.env_kwargs)
     try:
-        if source is None:
-            source = cost_source(cfg, env_reports_cost(cfg.env_id, cfg.env_kwargs, cfg.seed))
-        obs_space, act_space = envs.single_observation_space, envs.single_action_space
-        norm = RunningNorm(int(obs_space.shape[0]) if obs_space.shape else 0, enabled=cfg.norm_obs)
-        collector = Collector(envs, cfg.seed, norm)
-        _check_fit(cfg, spec, obs_space, collector)
-        algo = build_algorithm(cfg, obs_space, act_space, spec)
-        attach_filter(algo, list(envs.envs), norm)
-        if algo.filter is not None:
-            collector.track_motion()  # the filter extrapolates moving objects (motion.py)
+        source, norm, collector, algo = _learner(cfg, spec, envs, source)
     except ConfigError:
         envs.close()
         raise
@@ -240,15 +227,7 @@ def train(
         "torch_rng": torch.get_rng_state(),
     }
     if resume:
-        state = run_dir.load_checkpoint()
-        algo.load_state_dict(state["algorithm"])
-        norm.load_state_dict(state["norm"])
-        collector.load_state_dict(state["collector"])
-        tracker.load_state_dict(state["tracker"])
-        torch.set_rng_state(state["torch_rng"])
-        run.update, run.global_step = int(state["update"]), int(state["global_step"])
-        run.metric_rows, run.update_rows = int(state["metric_rows"]), int(state["update_rows"])
-        run_dir.cut_back(run.metric_rows, run.update_rows)
+        _restore(run, algo, norm, collector, tracker)
     else:
         meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
         run_dir.start({**meta, "env_seeds": collector.seeds, "torch_seed": cfg.seed})
@@ -282,6 +261,49 @@ def train(
     out = TrainResult(run_dir.path, run.update, run.global_step, episodes, algo, source, start, run.total)
     out.stopped = stopped
     return out
+
+
+def _logs(tensorboard: bool, progress: bool, progress_every: int | None) -> list[Callback]:
+    """The run's logging callbacks: the CSV and JSONL logs, TensorBoard's and the progress display."""
+    logs: list[Callback] = [CsvLog(), JsonlLog()]
+    if tensorboard:
+        logs.append(TensorBoardLog())
+    if progress:
+        logs.append(ProgressLog(progress_every))
+    return logs
+
+
+def _learner(
+    cfg: TrainConfig, spec: CompiledSpec, envs: Any, source: str | None
+) -> tuple[str, RunningNorm, Collector, Algorithm]:
+    """The run's cost source, observation normaliser, collector and algorithm (with its look-ahead filter)
+    for ``envs``, after checking that the spec fits the env (a :class:`ConfigError` if not)."""
+    if source is None:
+        source = cost_source(cfg, env_reports_cost(cfg.env_id, cfg.env_kwargs, cfg.seed))
+    obs_space, act_space = envs.single_observation_space, envs.single_action_space
+    norm = RunningNorm(int(obs_space.shape[0]) if obs_space.shape else 0, enabled=cfg.norm_obs)
+    collector = Collector(envs, cfg.seed, norm)
+    _check_fit(cfg, spec, obs_space, collector)
+    algo = build_algorithm(cfg, obs_space, act_space, spec)
+    attach_filter(algo, list(envs.envs), norm)
+    if algo.filter is not None:
+        collector.track_motion()  # the filter extrapolates moving objects (motion.py)
+    return source, norm, collector, algo
+
+
+def _restore(
+    run: Progress, algo: Algorithm, norm: RunningNorm, collector: Collector, tracker: EpisodeTracker
+) -> None:
+    """Load the run's last checkpoint into the learner and the loop, and cut the logs back to it."""
+    state = run.run_dir.load_checkpoint()
+    algo.load_state_dict(state["algorithm"])
+    norm.load_state_dict(state["norm"])
+    collector.load_state_dict(state["collector"])
+    tracker.load_state_dict(state["tracker"])
+    torch.set_rng_state(state["torch_rng"])
+    run.update, run.global_step = int(state["update"]), int(state["global_step"])
+    run.metric_rows, run.update_rows = int(state["metric_rows"]), int(state["update_rows"])
+    run.run_dir.cut_back(run.metric_rows, run.update_rows)
 
 
 def _one_update(
