@@ -68,10 +68,9 @@ class DataFileError(ConfigError):
 
     def __init__(self, source: str, field_name: str | None, problem: str) -> None:
         self.source = source
-        self.field = field_name
         self.problem = problem
         where = f"{source}: field '{field_name}'" if field_name else source
-        super().__init__(f"{where}: {problem}")
+        super().__init__(f"{where}: {problem}", field=field_name, detail=problem)
 
 
 class InputError(S3FormalError):
