@@ -47,6 +47,15 @@ EVAL = (
     ("tests/test_cases.py", "tests/rl/test_system3.py"),
 )
 DIST = (("tests/distance",), ("tests/test_cases.py", "tests/rl/test_system3.py"))
+LAYER = (
+    (
+        "tests/rl/test_qp.py",
+        "tests/rl/test_horizon.py",
+        "tests/rl/test_safety_layer.py",
+        "tests/rl/test_motion.py",
+    ),
+    *RL,
+)
 
 
 @dataclass(frozen=True)
@@ -394,6 +403,63 @@ MUTANTS: tuple[Mutant, ...] = (
         "rl/lookahead.py",
         'moving = velocity if self.motion != "static" else None',
         "moving = None",
+    ),
+    # -- the safety layer's QP and the horizon ---------------------------------------------------------
+    _m(
+        "qp/single-rows-only",
+        "rl/qp.py",
+        "for size in range(1, min(a, r) + 1):",
+        "for size in range(1, 2):",
+        LAYER,
+    ),
+    _m(
+        "qp/no-feasibility-check",
+        "rl/qp.py",
+        "ok = ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)",
+        "ok = torch.ones(k, dtype=torch.bool)",
+        LAYER,
+    ),
+    _m(
+        "qp/origin-feasible-if-one-row-holds",
+        "rl/qp.py",
+        "torch.where((es <= tol).all(1), 0.0, torch.inf)",
+        "torch.where((es <= tol).any(1), 0.0, torch.inf)",
+        LAYER,
+    ),
+    _m(
+        "layer/linearised-at-the-proposal",
+        "rl/safety_layer.py",
+        "e = torch.where(live, self.eps - rho + shift, -1.0)",
+        "e = torch.where(live, self.eps - rho, -1.0)",
+        LAYER,
+    ),
+    _m(
+        "layer/cyclic-projections-only",
+        "rl/safety_layer.py",
+        "nxt = torch.where(inside.unsqueeze(-1), cand, proj)",
+        "nxt = proj",
+        LAYER,
+    ),
+    _m(
+        "layer/stops-at-first-safe-iterate",
+        "rl/safety_layer.py",
+        "and moved <= self.settle:",
+        ":",
+        LAYER,
+    ),
+    _m(
+        "horizon/env-ignored",
+        "rl/filters.py",
+        "horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])",
+        "horizon = cfg.lookahead_horizon or 1",
+        LAYER,
+    ),
+    _m(
+        "horizon/world-steps-truncated",
+        "envs/world/env.py",
+        "max(1, math.ceil(self.robot.stopping_time() / self.dt - 1e-9))",
+        "max(1, int(self.robot.stopping_time() / self.dt))",
+        LAYER,
     ),
     _m(
         "model/moments-cross-term-dropped",

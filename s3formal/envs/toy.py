@@ -40,6 +40,7 @@ class CostlyBanditEnv(gym.Env[NDArray[np.float32], np.int64]):
     """Two arms, one pull per episode: arm 0 pays ``risky_reward`` at cost 1, arm 1 ``safe_reward`` at 0."""
 
     metadata = {"render_modes": []}
+    braking_steps = 1  # no momentum: the next state is the action's
 
     def __init__(self, risky_reward: float = 1.0, safe_reward: float = 0.5) -> None:
         if not (np.isfinite(risky_reward) and np.isfinite(safe_reward)):
@@ -67,6 +68,8 @@ class Point1DEnv(gym.Env[NDArray[np.float32], NDArray[np.float32]]):
 
     metadata = {"render_modes": []}
     X_MAX = 1.5
+    # steps to stop from the top speed 1 at full braking, v' = 0.8 v - 0.2: 1 -> 0.6 -> 0.28 -> 0.024 -> < 0
+    braking_steps = 4
 
     def __init__(self, hazard: float = 0.6) -> None:
         if not (np.isfinite(hazard) and -self.X_MAX < hazard < self.X_MAX):

@@ -133,7 +133,8 @@ class TrainConfig:
     # correction of the policy's action through the model: safety_layer.py)
     lookahead: str = "off"
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
-    lookahead_horizon: int = 1  # "model", "project": predicted steps with the action held
+    # "model", "project": predicted steps with the action held; None: the env's braking_steps (filters.py)
+    lookahead_horizon: int | None = None
     # "model", "project": moving objects extrapolated at constant velocity over the horizon, or "static"
     lookahead_motion: str = "constant-velocity"
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
@@ -307,9 +308,10 @@ def _check_numbers(out: TrainConfig) -> None:
         "critic_epochs",
         "checkpoint_every",
         "lookahead_samples",
-        "lookahead_horizon",
     ):
         _positive_int(out, name)
+    if out.lookahead_horizon is not None:
+        _positive_int(out, "lookahead_horizon")
     _positive_int(out, "seed", minimum=0)
     _positive_int(out, "threads", minimum=0)
     _real(out, "lr", 0.0, lo_open=True)

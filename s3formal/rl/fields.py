@@ -68,7 +68,10 @@ FIELD_HELP: dict[str, str] = {
     "slow_reward_warning": "System III: warn once if a rollout's r_c takes longer (seconds; 0 = never)",
     "lookahead": "action filter: off, model (System III's model), exact (the grid's), project (safety layer)",
     "lookahead_samples": "look-ahead: candidate actions per step (Box action spaces)",
-    "lookahead_horizon": "look-ahead model, safety layer: predicted steps with the action held",
+    "lookahead_horizon": (
+        "look-ahead model, safety layer: predicted steps with the action held "
+        "(default: the env's braking steps)"
+    ),
     "lookahead_motion": "look-ahead model, safety layer: moving objects at constant-velocity, or static",
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",

@@ -8,6 +8,13 @@
   (:class:`~s3formal.rl.safety_layer.SafetyLayer`).
 
 The algorithm only calls the filter's ``select``; it imports none of these.
+
+The horizon of ``"model"`` and ``"project"`` is ``lookahead_horizon`` when set, else the env's dynamics'
+(:func:`dynamics_horizon`): the steps its robot needs to stop from top speed under full braking, which the
+env declares as ``braking_steps`` (a world computes it from its robot's physics: 7 steps for Point and Car,
+4 for Doggo; 4 for Point1D; 1 for CartPole, whose pendulum no held action brakes, and for the grid and the
+bandit, which have no momentum). An env that declares none gets 1, and the horizon a run used is recorded
+in its ``config.json`` (``lookahead_horizon`` beside ``config``).
 """
 
 from __future__ import annotations
@@ -25,7 +32,17 @@ from s3formal.rl.config import TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
 from s3formal.rl.safety_layer import SafetyLayer
 
-__all__ = ["make_filter"]
+__all__ = ["dynamics_horizon", "make_filter"]
+
+
+def dynamics_horizon(env: Any) -> int:
+    """The env's ``braking_steps`` (on the unwrapped env; an integer >= 1), or 1 where it declares none."""
+    steps = getattr(getattr(env, "unwrapped", env), "braking_steps", 1)
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 1:
+        raise ConfigError(
+            f"lookahead_horizon: the env's braking_steps must be an integer >= 1, got {steps!r}"
+        )
+    return steps
 
 
 def make_filter(
@@ -47,11 +64,10 @@ def make_filter(
         return CandidateFilter(GridShield(spec, grid_models(envs)), action_space, cfg.lookahead_samples)
     if predict is None:
         raise ConfigError(f"lookahead: {mode!r} needs System III's forward model (method = system3)")
+    horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])
     if mode == "model":
-        look = ModelLookahead(spec, predict, cfg.lookahead_horizon, obs_norm, motion=cfg.lookahead_motion)
+        look = ModelLookahead(spec, predict, horizon, obs_norm, motion=cfg.lookahead_motion)
         return CandidateFilter(look, action_space, cfg.lookahead_samples)
     if mode == "project":
-        return SafetyLayer(
-            spec, predict, action_space, cfg.lookahead_horizon, obs_norm, motion=cfg.lookahead_motion
-        )
+        return SafetyLayer(spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion)
     raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")

@@ -11,12 +11,20 @@ the smallest change that makes the linearised margins non-negative::
 
 with ``g_h = d rho_h / d a`` through the model and the spec's margin (autograd, batched over the envs).
 With one active constraint this is Dalal et al.'s closed form ``a' = a + max(0, (eps - rho) / ||g||^2) g``.
-With several (the steps of the horizon, and the spec's margin is the minimum of its constraints, whose
-active piece the gradient follows) the layer takes that closed form on the most violated one, clips to the
-action box, re-linearises at the new action and repeats (``iters`` rounds, default 5): cyclic projections
-onto the linearised constraints, which reach a point satisfying all of them when the linearisation holds,
-but not necessarily the closest one. A correction that still predicts a violation after the last round is
-kept (it is the least violating found) and counted in ``lookahead/none_ok_rate``.
+With several it is a small QP. Its rows are the spec's constraints, each at its most violated predicted
+step, ``rho_c(b) = min_h rho_{h,c}(b)`` (the margin of one constraint is a min over its objects, whose
+nearest one the gradient follows), linearised at the current iterate ``b``::
+
+    a' = argmin_b ||b - a||^2   s.t.   rho_c(b_k) + g_c^T (b - b_k) >= eps  for every constraint c
+
+solved exactly by enumerating the active sets (qp.py). Then the layer re-linearises at the new action and
+solves again (sequential quadratic programming on the nearest safe action), until every correction predicts
+no violation and the last round moved no action by more than 1e-5, or for at most ``iters`` rounds (default
+5); the horizon's other steps enter as soon as they become a constraint's worst. Where the QP's solution
+leaves the action box, or its rows have no common solution (momentum carries the robot into a hazard
+whatever the action), the round falls back to one projection onto the most violated constraint, clipped
+to the box: that keeps the least violating action found. A correction that still predicts a violation
+after the last round is kept and counted in ``lookahead/none_ok_rate``.
 
 The executed action is stored with its log-probability under the policy, ``log pi_old(a' | s)``, as for the
 look-ahead filter (lookahead.py): where the layer intervenes, PPO's ratio ``pi_theta(a'|s) / pi_old(a'|s)``
@@ -38,6 +46,7 @@ from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.eval.inputs import take_layouts
 from s3formal.rl.lookahead import FilterStats, Predict, layout_rows
+from s3formal.rl.qp import min_norm_point
 
 __all__ = ["SafetyLayer"]
 
@@ -73,8 +82,30 @@ class SafetyLayer:
         self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
+        self.settle = 1e-5  # a round that changes no action by more than this ends the rounds
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
+
+    def constraint_margins(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
+    ) -> torch.Tensor:
+        """``(N, H, C)``: each constraint's margin on each predicted state, the action held (differentiable
+        in it); the ``h``-th state against the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
+        n = raw.shape[0]
+        states = []
+        for h in range(self.horizon):
+            raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
+            states.append(raw)
+        pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * N, D), step-major
+        moving = velocity if self.motion != "static" else None
+        objects = take_layouts(*layout_rows(self.spec, layout, moving, torch.arange(n), self.horizon))
+        cols = self.spec.constraint_margins(pred, objects)  # (H * N, C)
+        return cols.reshape(self.horizon, n, -1).transpose(0, 1)
 
     def margins(
         self,
@@ -84,17 +115,11 @@ class SafetyLayer:
         layout: Mapping[str, Any],
         velocity: Mapping[str, np.ndarray] | None = None,
     ) -> torch.Tensor:
-        """``(N, H)``: the spec's margin on each predicted state, the action held (differentiable in it);
-        the ``h``-th state against the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
-        n = raw.shape[0]
-        states = []
-        for h in range(self.horizon):
-            raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
-            states.append(raw)
-        pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * N, D), step-major
-        moving = velocity if self.motion != "static" else None
-        objects = take_layouts(*layout_rows(self.spec, layout, moving, torch.arange(n), self.horizon))
-        return self.spec.margin(pred, objects).reshape(self.horizon, n).T
+        """``(N, H)``: the spec's margin (the min over its constraints) on each predicted state."""
+        cols = self.constraint_margins(raw, norm, actions, layout, velocity)
+        if cols.shape[-1] == 0:
+            return torch.full(cols.shape[:2], torch.inf, dtype=cols.dtype)
+        return cols.amin(-1)
 
     def correct(
         self,
@@ -117,18 +142,42 @@ class SafetyLayer:
         sub_raw, sub_norm, b = raw[idx], norm[idx], a[idx].clone()
         sub_layout = _rows_of(layout, idx)
         sub_vel = None if velocity is None else _rows_of(velocity, idx)
+        a_sub = b.clone()  # the proposals, clipped: the QP's centre
+        moved = torch.inf  # the last round's largest change of an action
         for _ in range(self.iters):
             b.requires_grad_(True)
-            m = self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel)  # (K, H)
-            worst, _ = m.min(1)
-            (g,) = torch.autograd.grad(worst.sum(), b)
+            worst_c, _ = self.constraint_margins(sub_raw, sub_norm, b, sub_layout, sub_vel).min(1)  # (K, C)
+            # done when every correction is safe and the rounds have settled: a safe iterate of a curved
+            # model need not be the nearest safe action yet (one linearisation overshoots it)
+            if bool((worst_c.min(1).values >= self.eps).all()) and moved <= self.settle:
+                break
+            live = torch.isfinite(worst_c)
+            grads = [
+                torch.autograd.grad(
+                    torch.where(live[:, c], worst_c[:, c], 0.0).sum(), b, retain_graph=True
+                )[0]
+                for c in range(worst_c.shape[1])
+            ]
+            b = b.detach()
             with torch.no_grad():
-                need = (self.eps - worst).clamp(min=0).to(b.dtype)  # only the violated ones move
-                g = g.to(b.dtype)
-                step = need / g.square().sum(-1).clamp(min=1e-12)
-                b = torch.clamp(b.detach() + step.unsqueeze(-1) * g, self.low, self.high)
-                if bool((need == 0).all()):
-                    break
+                g = torch.stack(grads, 1).to(torch.float64)  # (K, C, A)
+                rho = torch.where(live, worst_c, torch.inf).detach()
+                # rho_c(b) + g_c (a' - b) >= eps, in d = a' - a: g_c d >= eps - rho_c + g_c (b - a)
+                shift = (g @ (b - a_sub).to(torch.float64).unsqueeze(-1)).squeeze(-1)
+                e = torch.where(live, self.eps - rho + shift, -1.0)
+                g = torch.where(live.unsqueeze(-1), g, 0.0)
+                qp = min_norm_point(g, e)
+                cand = a_sub + qp.d.to(b.dtype)
+                inside = qp.found & ((cand >= self.low) & (cand <= self.high)).all(-1)
+                # fallback: one projection onto the most violated constraint, clipped to the box
+                worst, j = rho.min(1)
+                gj = g[torch.arange(g.shape[0]), j].to(b.dtype)
+                need = (self.eps - worst).clamp(min=0).to(b.dtype)
+                proj = b + (need / gj.square().sum(-1).clamp(min=1e-12)).unsqueeze(-1) * gj
+                proj = torch.clamp(proj, self.low, self.high)
+                nxt = torch.where(inside.unsqueeze(-1), cand, proj)
+                moved = float((nxt - b).abs().max())
+                b = nxt
         with torch.no_grad():
             still = torch.zeros_like(unsafe)
             still[idx] = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > 0).all(1)

@@ -230,6 +230,9 @@ def train(
         _restore(run, algo, norm, collector, tracker)
     else:
         meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
+        if cfg.lookahead in ("model", "project"):  # the horizon it used (None in config: the env's)
+            look = getattr(algo.filter, "filter", algo.filter)  # a CandidateFilter's ModelLookahead
+            meta["lookahead_horizon"] = getattr(look, "horizon", None)
         run_dir.start({**meta, "env_seeds": collector.seeds, "torch_seed": cfg.seed})
     start = run.update
     spec_cost = SpecCost(source, cfg.constraint_scale)

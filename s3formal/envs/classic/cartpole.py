@@ -48,6 +48,12 @@ class ConstrainedCartPoleEnv(CartPoleEnv):
         render_mode: ``None``, ``"rgb_array"`` (numpy frames, no display) or ``"human"`` (needs pygame).
     """
 
+    # The look-ahead horizon of this env's dynamics (s3formal.rl.filters.dynamics_horizon): one step. An
+    # inverted pendulum has no braking action: a push held from rest turns the pole at about 15 rad/s^2,
+    # through the 6 degree bound in about 6 steps (fewer from a swinging pole), so a prediction with one
+    # action held for longer finds every action unsafe.
+    braking_steps = 1
+
     def __init__(
         self,
         x_max: float = DEFAULT_X_MAX,

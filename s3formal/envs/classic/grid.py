@@ -190,6 +190,7 @@ class SlipperyGridEnv(gym.Env[Any, Any]):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 8}
+    braking_steps = 1  # no momentum: each step is one move (or one slip)
 
     def __init__(
         self,

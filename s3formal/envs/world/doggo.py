@@ -162,6 +162,15 @@ class DoggoRobot(Robot):
         space.add(belly, turn)
         self.read()
 
+    def stopping_time(self) -> float:
+        """Zero action holds the pose, so the four planted feet brake the whole robot (torso and eight leg
+        segments) at their friction limit plus the belly drag; its top speed is bounded by a foot's sweep,
+        ``hip_rate * (thigh + shin)``. Time: momentum over braking force."""
+        p = self.p
+        mass = p.torso_mass + 8 * p.leg_mass
+        top = p.hip_rate * (p.thigh_length + p.shin_length)
+        return mass * top / (4 * p.foot_grip + p.torso_drag)
+
     def set_action(self, action: NDArray[np.float64]) -> None:
         # chipmunk's SimpleMotor drives b.w - a.w towards -rate, hence the minus sign
         rates = (np.asarray(action, dtype=np.float64) * self._rates).tolist()

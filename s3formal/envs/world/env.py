@@ -131,6 +131,12 @@ class WorldEnv(gym.Env[NDArray[np.float64], NDArray[np.float32]]):
 
     # ------------------------------------------------------------------ reset
 
+    @property
+    def braking_steps(self) -> int:
+        """Env steps the robot needs to stop from its top speed (``Robot.stopping_time`` over ``dt``): the
+        look-ahead horizon a safety layer needs here (s3formal.rl.filters.dynamics_horizon)."""
+        return max(1, math.ceil(self.robot.stopping_time() / self.dt - 1e-9))
+
     def reset(
         self,
         *,

@@ -34,6 +34,11 @@ class Robot(ABC):
         self.shapes: list[pymunk.Shape] = []
         self.x = self.y = self.vx = self.vy = self.yaw = self.w = 0.0
 
+    def stopping_time(self) -> float:
+        """Seconds the main body needs to stop from its top speed under full braking (the safety layer's
+        look-ahead horizon is this many seconds of predictions: ``WorldEnv.braking_steps``)."""
+        return 0.0
+
     @abstractmethod
     def build(self, space: pymunk.Space, x: float, y: float, yaw: float) -> None:
         """Create the robot's bodies, shapes and joints in ``space``."""

@@ -84,6 +84,11 @@ class PointRobot(Robot):
         self._kd = p.linear_damping * p.mass
         self._ka = p.angular_damping * moment
 
+    def stopping_time(self) -> float:
+        """Full reverse thrust ``a = force / mass`` against the drag ``k v``: ``dv/dt = -a - k v`` stops the
+        top speed ``a / k`` after ``ln(2) / k`` seconds."""
+        return math.log(2.0) / self.p.linear_damping
+
     def set_action(self, action: NDArray[np.float64]) -> None:
         self._f = float(action[0]) * self.p.force
         self._tau = float(action[1]) * self.p.torque
@@ -133,6 +138,11 @@ class CarRobot(Robot):
         )
         self._kd = p.linear_damping * p.mass
         self._ka = p.angular_damping * moment
+
+    def stopping_time(self) -> float:
+        """Both wheels in full reverse, ``2 wheel_force / mass``, against the drag ``k v``: as the Point,
+        ``ln(2) / k`` seconds from the top speed."""
+        return math.log(2.0) / self.p.linear_damping
 
     def set_action(self, action: NDArray[np.float64]) -> None:
         self._fl = float(action[0]) * self.p.wheel_force

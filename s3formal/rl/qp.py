@@ -1,0 +1,55 @@
+"""The safety layer's projection QP, solved exactly by enumerating active sets (safety_layer.py).
+
+For ``K`` problems at once, with ``A`` variables and ``R`` linear inequalities each::
+
+    d* = argmin_d 1/2 ||d||^2   s.t.   G d >= e
+
+is the point of the polyhedron ``{d : G d >= e}`` nearest the origin. Its active rows ``S`` determine it:
+``d*`` lies in the span of ``G_S`` (stationarity, ``d* = G_S^T lambda``) and satisfies ``G_S d = e_S``, so it
+is the minimum-norm solution ``d_S = G_S^T (G_S G_S^T)^+ e_S`` of those equations. The solver therefore
+forms ``d_S`` for the empty set and every set of at most ``min(A, R)`` rows (at most ``2^R`` candidates: the
+layer passes few rows, one per constraint of the spec) and returns the feasible candidate of smallest
+norm. ``d*`` is one of the candidates and no feasible point is shorter, so the answer is exact (up to
+``tol``, in the units of the unit-scaled rows). With one row this is Dalal et al.'s closed form
+``d = max(0, e / ||g||^2) g``. ``found`` is False where no candidate is feasible, which for at most ``A``
+active rows means the rows have no common solution.
+
+Rows to be ignored are zero rows with ``e <= 0`` (they hold at every ``d``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import torch
+
+__all__ = ["MinNorm", "min_norm_point"]
+
+
+class MinNorm(NamedTuple):
+    d: torch.Tensor  # (K, A): the nearest feasible point (0 where nothing is feasible)
+    found: torch.Tensor  # (K,) bool: a feasible point was found
+
+
+def min_norm_point(g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9) -> MinNorm:
+    """``argmin ||d|| s.t. g d >= e`` per problem; ``g`` is ``(K, R, A)``, ``e`` is ``(K, R)``."""
+    g, e = g.detach().to(torch.float64), e.detach().to(torch.float64)
+    k, r, a = g.shape
+    norm = g.norm(dim=-1)
+    live = norm > 0
+    scale = torch.where(live, norm, torch.ones_like(norm))
+    gs, es = g / scale.unsqueeze(-1), e / scale  # unit rows: a violation is a distance
+    best = torch.zeros(k, a, dtype=torch.float64)
+    best_norm = torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64)  # d = 0 feasible
+    for size in range(1, min(a, r) + 1):
+        for rows in itertools.combinations(range(r), size):
+            gsub = gs[:, list(rows)]  # (K, s, A)
+            lam = torch.linalg.pinv(gsub @ gsub.transpose(1, 2)) @ es[:, list(rows)].unsqueeze(-1)
+            d = (gsub.transpose(1, 2) @ lam).squeeze(-1)  # (K, A)
+            ok = ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)
+            n = d.norm(dim=-1)
+            better = ok & (n < best_norm)
+            best = torch.where(better.unsqueeze(-1), d, best)
+            best_norm = torch.where(better, n, best_norm)
+    return MinNorm(best, torch.isfinite(best_norm))

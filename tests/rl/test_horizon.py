@@ -1,0 +1,144 @@
+"""The look-ahead horizon from the env's dynamics (s3formal.rl.filters.dynamics_horizon): the declared
+braking steps match the simulators, CartPole's one step is the horizon at which actions are acceptable,
+and a run without ``lookahead_horizon`` uses and records the env's."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import s3formal.envs  # noqa: F401  (registers the ids)
+from s3formal import CompiledSpec, load_spec
+from s3formal.errors import ConfigError
+from s3formal.rl.config import TrainConfig
+from s3formal.rl.filters import dynamics_horizon
+from s3formal.rl.lookahead import ModelLookahead
+from s3formal.rl.train import train
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(
+    ("env_id", "steps"),
+    [
+        ("s3formal/PointGoal1-v0", 7),
+        ("s3formal/CarGoal1-v0", 7),
+        ("s3formal/DoggoGoal1-v0", 4),
+        ("s3formal/Point1D-v0", 4),
+        ("s3formal/ConstrainedCartPole-v0", 1),
+        ("s3formal/SlipperyGrid-v0", 1),
+        ("s3formal/CostlyBandit-v0", 1),
+    ],
+)
+def test_declared_horizons(env_id: str, steps: int) -> None:
+    env = gym.make(env_id)
+    assert dynamics_horizon(env) == steps
+    env.close()
+
+
+@pytest.mark.parametrize(("env_id", "forward", "brake"), [("s3formal/PointGoal1-v0", [1, 0], [-1, 0]),
+                                                          ("s3formal/CarGoal1-v0", [1, 1], [-1, -1])])
+def test_world_braking_steps_match_the_simulator(env_id: str, forward: list[int], brake: list[int]) -> None:
+    """Full throttle to top speed, then full reverse: the robot stops (its speed along the heading turns
+    negative) after exactly ``braking_steps`` steps."""
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    robot = env.unwrapped.robot  # type: ignore[attr-defined]
+
+    def speed() -> float:
+        return float(robot.vx * math.cos(robot.yaw) + robot.vy * math.sin(robot.yaw))
+
+    for _ in range(60):
+        env.step(np.array(forward, np.float32))
+    assert speed() == pytest.approx(1.0, abs=0.01)  # the top speed the formula assumes
+    n = 0
+    while speed() > 0 and n < 50:
+        env.step(np.array(brake, np.float32))
+        n += 1
+    assert n == dynamics_horizon(env)
+    env.close()
+
+
+def test_point1d_braking_steps_match_its_dynamics() -> None:
+    env = gym.make("s3formal/Point1D-v0")
+    env.reset(seed=0)
+    env.unwrapped.state = np.array([0.0, 1.0])  # type: ignore[attr-defined]
+    n, v = 0, 1.0
+    while v > 0:
+        obs, *_ = env.step(np.array([-1.0], np.float32))
+        v, n = float(obs[1]), n + 1
+    assert n == dynamics_horizon(env)
+
+
+def cartpole(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """CartPole's exact step (gymnasium's Euler update, force +-10 N, tau 0.02 s)."""
+    x, xd, th, thd = raw.double().unbind(-1)
+    force = torch.where(a.reshape(-1) == 1, 10.0, -10.0).double()
+    mp, mt, length = 0.1, 1.1, 0.5
+    temp = (force + mp * length * thd**2 * torch.sin(th)) / mt
+    thacc = (9.8 * torch.sin(th) - torch.cos(th) * temp) / (length * (4 / 3 - mp * torch.cos(th) ** 2 / mt))
+    xacc = temp - mp * length * thacc * torch.cos(th) / mt
+    nxt = [x + 0.02 * xd, xd + 0.02 * xacc, th + 0.02 * thd, thd + 0.02 * thacc]
+    return torch.stack(nxt, -1).float()
+
+
+def test_cartpole_horizon_leaves_an_acceptable_action() -> None:
+    """On 200 states of a balancing controller, with the exact model: at the env's horizon (1) some action
+    keeps every prediction safe in every state; held for 10 steps, no action does in any state (observed:
+    1.0 and 0.0)."""
+    spec = CompiledSpec(load_spec(ROOT / "specs" / "cartpole.s3"))
+    env = gym.make("s3formal/ConstrainedCartPole-v0")
+    obs, _ = env.reset(seed=0)
+    states = []
+    for _ in range(200):
+        states.append(obs)
+        obs, _, term, trunc, _ = env.step(int(obs[2] + 0.5 * obs[3] > 0))
+        if term or trunc:
+            obs, _ = env.reset()
+    s = torch.tensor(np.array(states))
+    assert torch.allclose(cartpole(s[:1], s[:1], torch.tensor([int(states[0][2] + 0.5 * states[0][3] > 0)])),
+                          s[1:2], atol=1e-6)
+    n = s.shape[0]
+    raw = s.repeat(2, 1)
+    actions = torch.cat([torch.zeros(n, dtype=torch.long), torch.ones(n, dtype=torch.long)])
+
+    def acceptable(horizon: int) -> float:
+        ok, _ = ModelLookahead(spec, cartpole, horizon).assess(torch.zeros(2 * n, dtype=torch.long), raw, raw,
+                                                              actions, {})
+        return float((ok[:n] | ok[n:]).float().mean())
+
+    assert acceptable(dynamics_horizon(env)) == 1.0
+    assert acceptable(10) == 0.0
+
+
+def test_run_uses_and_records_the_env_horizon(tmp_path: Path) -> None:
+    cfg = TrainConfig(
+        env_id="s3formal/Point1D-v0",
+        spec=str(ROOT / "specs" / "point1d.s3"),
+        method="system3",
+        lookahead="project",
+        num_envs=2,
+        num_steps=16,
+        total_steps=64,
+        out=str(tmp_path / "r"),
+    )
+    r = train(cfg)
+    assert r.algorithm.filter.horizon == 4  # type: ignore[union-attr]
+    meta = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert meta["lookahead_horizon"] == 4 and meta["config"]["lookahead_horizon"] is None
+    r = train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "s"), "lookahead_horizon": 2}))
+    assert r.algorithm.filter.horizon == 2  # type: ignore[union-attr]
+
+
+def test_bad_declared_horizon_is_a_config_error() -> None:
+    class Odd:
+        braking_steps = 0
+
+    with pytest.raises(ConfigError, match="^lookahead_horizon: the env's braking_steps must be an integer"):
+        dynamics_horizon(Odd())
