@@ -193,7 +193,8 @@ def pending_trials(jobs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def stale_fields(job: dict[str, Any]) -> list[str]:
     """The configuration fields in which a trial's recorded ``config.json`` differs from ``job``'s resolved
     configuration (empty for a trial not yet started, and for ``kind = "values"``). A field the record
-    lacks (added to TrainConfig since) counts only when it is now set away from its default."""
+    lacks (added to TrainConfig since) counts only when it is now set away from its default; a field that
+    does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count."""
     run_dir = RunDir(job["dir"])
     if job.get("kind") != "train" or not run_dir.config_json.is_file():
         return []
@@ -201,15 +202,19 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
         recorded = run_dir.meta()["config"]
     except (ValueError, KeyError, TypeError):
         return ["config.json (unreadable)"]
-    from s3formal.rl.config import TrainConfig, resolve
+    from s3formal.rl.config import TrainConfig, inert_fields, resolve
 
-    now = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]})).to_dict()
-    # a field added to TrainConfig after the trial ran is not a change while it keeps its default
-    default = TrainConfig().to_dict()
+    cfg = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]}))
+    now = cfg.to_dict()
+    # a field added to TrainConfig after the trial ran is not a change while it keeps its default, and a
+    # field that does not act in this configuration is none either
+    default, inert = TrainConfig().to_dict(), inert_fields(cfg)
     return sorted(
         k
         for k in now.keys() | recorded.keys()
-        if now.get(k) != recorded.get(k) and not (k not in recorded and now.get(k) == default.get(k))
+        if now.get(k) != recorded.get(k)
+        and k not in inert
+        and not (k not in recorded and now.get(k) == default.get(k))
     )
 
 

@@ -14,7 +14,16 @@ from typing import Any
 from s3formal.errors import ConfigError
 from s3formal.fmt import did_you_mean
 
-__all__ = ["ALIASES", "COSTS", "LAGRANGIAN", "METHODS", "METHOD_DEFAULTS", "TrainConfig", "resolve"]
+__all__ = [
+    "ALIASES",
+    "COSTS",
+    "LAGRANGIAN",
+    "METHODS",
+    "METHOD_DEFAULTS",
+    "TrainConfig",
+    "inert_fields",
+    "resolve",
+]
 
 ALIASES = {"env": "env_id", "steps": "total_steps"}  # the CLI flags' names of two fields
 METHODS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3")
@@ -271,6 +280,16 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             "lookahead_motion: acts on the model look-ahead and the safety layer only "
             f"(lookahead = 'model' or 'project'), not lookahead = {out.lookahead!r}"
         )
+    if out.lookahead_samples != TrainConfig.lookahead_samples and out.lookahead in ("off", "project"):
+        raise ConfigError(
+            "lookahead_samples: acts on the candidate filters only (lookahead = 'model' or 'exact'), "
+            f"not lookahead = {out.lookahead!r}"
+        )
+    if out.lookahead_horizon is not None and out.lookahead not in ("model", "project"):
+        raise ConfigError(
+            "lookahead_horizon: acts on the model look-ahead and the safety layer only "
+            f"(lookahead = 'model' or 'project'), not lookahead = {out.lookahead!r}"
+        )
     if out.base not in ("ppo", "a2c"):
         raise ConfigError(f"base: System III runs on 'ppo' or 'a2c', got {out.base!r}")
     for name in ("hidden", "model_hidden"):
@@ -291,6 +310,18 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"got {out.constraint_reward!r}"
         )
     return out
+
+
+def inert_fields(cfg: TrainConfig) -> frozenset[str]:
+    """The fields that do not act in ``cfg`` (a sweep's staleness check ignores them): the model
+    look-ahead's settings where no model look-ahead runs. Runs recorded before ``lookahead_horizon``
+    defaulted to the env's horizon hold 1 there, which is no change where it never acted."""
+    if cfg.lookahead == "model":
+        return frozenset()
+    if cfg.lookahead == "project":  # the layer corrects one proposal: no candidates
+        return frozenset({"lookahead_samples"})
+    inert = {"lookahead_horizon", "lookahead_motion"}
+    return frozenset(inert | {"lookahead_samples"} if cfg.lookahead == "off" else inert)
 
 
 def _check_numbers(out: TrainConfig) -> None:

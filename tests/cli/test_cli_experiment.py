@@ -69,3 +69,22 @@ def test_stale_fields_name_changes_and_allow_fields_added_since(tmp_path: Path) 
     (run / "config.json").write_text(json.dumps({"config": recorded}))
     assert stale_fields(job) == []
     assert stale_fields({**job, "config": {**config, "cost": "env", "gamma": 0.9}}) == ["cost", "gamma"]
+
+
+def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
+    """A trial recorded before ``lookahead_horizon`` defaulted to the env's horizon holds 1 there: no change
+    where no model look-ahead runs, a change where one does (the horizon would now be the env's)."""
+    import json
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.config import TrainConfig, resolve
+
+    for lookahead, expect in (("off", []), ("project", ["lookahead_horizon"])):
+        run = tmp_path / lookahead
+        run.mkdir()
+        config = {"env_id": "s3formal/Point1D-v0", "spec": "specs/point1d.s3", "method": "system3",
+                  "total_steps": 64, "seed": 0, "lookahead": lookahead}
+        recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
+        recorded["lookahead_horizon"] = 1
+        (run / "config.json").write_text(json.dumps({"config": recorded}))
+        assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect

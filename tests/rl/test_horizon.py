@@ -142,3 +142,15 @@ def test_bad_declared_horizon_is_a_config_error() -> None:
 
     with pytest.raises(ConfigError, match="^lookahead_horizon: the env's braking_steps must be an integer"):
         dynamics_horizon(Odd())
+
+
+def test_lookahead_settings_that_would_not_act_are_refused(tmp_path: Path) -> None:
+    from s3formal.rl.config import resolve
+
+    base = {"env_id": "s3formal/Point1D-v0", "spec": str(ROOT / "specs" / "point1d.s3"), "method": "system3",
+            "out": str(tmp_path)}
+    with pytest.raises(ConfigError, match="^lookahead_horizon: acts on the model look-ahead"):
+        resolve(TrainConfig(lookahead_horizon=3, **base))
+    with pytest.raises(ConfigError, match="^lookahead_samples: acts on the candidate filters only"):
+        resolve(TrainConfig(lookahead="project", lookahead_samples=4, **base))
+    assert resolve(TrainConfig(lookahead="model", lookahead_samples=4, lookahead_horizon=3, **base))
