@@ -44,12 +44,30 @@ def min_norm_point(g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9) -> MinNo
     best_norm = torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64)  # d = 0 feasible
     for size in range(1, min(a, r) + 1):
         for rows in itertools.combinations(range(r), size):
-            gsub = gs[:, list(rows)]  # (K, s, A)
-            lam = torch.linalg.pinv(gsub @ gsub.transpose(1, 2)) @ es[:, list(rows)].unsqueeze(-1)
-            d = (gsub.transpose(1, 2) @ lam).squeeze(-1)  # (K, A)
-            ok = ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)
+            d, valid = _equality_point(gs[:, list(rows)], es[:, list(rows)])
+            ok = valid & ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)
             n = d.norm(dim=-1)
             better = ok & (n < best_norm)
             best = torch.where(better.unsqueeze(-1), d, best)
             best_norm = torch.where(better, n, best_norm)
     return MinNorm(best, torch.isfinite(best_norm))
+
+
+def _equality_point(g: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The minimum-norm ``d`` with ``g d = e`` for unit rows ``g`` (``(K, s, A)``), and where it is
+    defined. One row: ``e g``. Two: the 2 x 2 inverse of the Gram matrix ``[[1, c], [c, 1]]``; (nearly)
+    parallel rows add no candidate beyond their single rows, so they are marked undefined. More: the
+    pseudo-inverse."""
+    s = g.shape[1]
+    if s == 1:
+        return e * g[:, 0], torch.ones(g.shape[0], dtype=torch.bool)
+    if s == 2:
+        c = (g[:, 0] * g[:, 1]).sum(-1)
+        det = 1.0 - c * c
+        valid = det > 1e-12
+        inv = 1.0 / torch.where(valid, det, 1.0)
+        lam0 = (e[:, 0] - c * e[:, 1]) * inv
+        lam1 = (e[:, 1] - c * e[:, 0]) * inv
+        return lam0.unsqueeze(-1) * g[:, 0] + lam1.unsqueeze(-1) * g[:, 1], valid
+    lam = torch.linalg.pinv(g @ g.transpose(1, 2)) @ e.unsqueeze(-1)
+    return (g.transpose(1, 2) @ lam).squeeze(-1), torch.ones(g.shape[0], dtype=torch.bool)

@@ -19,7 +19,7 @@ nearest one the gradient follows), linearised at the current iterate ``b``::
 
 solved exactly by enumerating the active sets (qp.py). Then the layer re-linearises at the new action and
 solves again (sequential quadratic programming on the nearest safe action), until every correction predicts
-no violation and the last round moved no action by more than 1e-5, or for at most ``iters`` rounds (default
+no violation and the last round moved no action by more than 1e-3, or for at most ``iters`` rounds (default
 5); the horizon's other steps enter as soon as they become a constraint's worst. Where the QP's solution
 leaves the action box, or its rows have no common solution (momentum carries the robot into a hazard
 whatever the action), the round falls back to one projection onto the most violated constraint, clipped
@@ -82,7 +82,7 @@ class SafetyLayer:
         self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
-        self.settle = 1e-5  # a round that changes no action by more than this ends the rounds
+        self.settle = 1e-3  # a round that changes no action by more than this ends the rounds
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
 
@@ -149,18 +149,12 @@ class SafetyLayer:
             worst_c, _ = self.constraint_margins(sub_raw, sub_norm, b, sub_layout, sub_vel).min(1)  # (K, C)
             # done when every correction is safe and the rounds have settled: a safe iterate of a curved
             # model need not be the nearest safe action yet (one linearisation overshoots it)
-            if bool((worst_c.min(1).values >= self.eps).all()) and moved <= self.settle:
+            if bool((worst_c.min(1).values > 0).all()) and moved <= self.settle:
                 break
             live = torch.isfinite(worst_c)
-            grads = [
-                torch.autograd.grad(
-                    torch.where(live[:, c], worst_c[:, c], 0.0).sum(), b, retain_graph=True
-                )[0]
-                for c in range(worst_c.shape[1])
-            ]
+            g = self._jacobian(torch.where(live, worst_c, 0.0), b)  # (K, C, A)
             b = b.detach()
             with torch.no_grad():
-                g = torch.stack(grads, 1).to(torch.float64)  # (K, C, A)
                 rho = torch.where(live, worst_c, torch.inf).detach()
                 # rho_c(b) + g_c (a' - b) >= eps, in d = a' - a: g_c d >= eps - rho_c + g_c (b - a)
                 shift = (g @ (b - a_sub).to(torch.float64).unsqueeze(-1)).squeeze(-1)
@@ -183,6 +177,15 @@ class SafetyLayer:
             still[idx] = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > 0).all(1)
         out[idx] = b.detach()
         return out, unsafe, still
+
+    @staticmethod
+    def _jacobian(m: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """``(K, C, A)``: ``d m[k, c] / d b[k]`` (each env's margins depend on its own action only), in one
+        batched backward pass over the ``C`` columns."""
+        c = m.shape[1]
+        basis = torch.eye(c, dtype=m.dtype).unsqueeze(1).expand(c, *m.shape)
+        (g,) = torch.autograd.grad(m, b, grad_outputs=basis, is_grads_batched=True)
+        return g.transpose(0, 1).to(torch.float64)
 
     def select(
         self,
