@@ -448,6 +448,20 @@ MUTANTS: tuple[Mutant, ...] = (
         LAYER,
     ),
     _m(
+        "layer/no-box-search",
+        "rl/safety_layer.py",
+        "            if bool(left.any()):  # no safe correction by linearisation: search the box",
+        "            if False:",
+        LAYER,
+    ),
+    _m(
+        "layer/search-prefers-violation",
+        "rl/safety_layer.py",
+        "key = torch.where(ok, -dist, rho.clamp(max=0.0).mean(-1) - 1e6)",
+        "key = torch.where(ok, -dist - 1e6, rho.clamp(max=0.0).mean(-1))",
+        LAYER,
+    ),
+    _m(
         "horizon/env-ignored",
         "rl/filters.py",
         "horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])",

@@ -23,8 +23,14 @@ no violation and the last round moved no action by more than 1e-3, or for at mos
 5); the horizon's other steps enter as soon as they become a constraint's worst. Where the QP's solution
 leaves the action box, or its rows have no common solution (momentum carries the robot into a hazard
 whatever the action), the round falls back to one projection onto the most violated constraint, clipped
-to the box: that keeps the least violating action found. A correction that still predicts a violation
-after the last round is kept and counted in ``lookahead/none_ok_rate``.
+to the box. Where the rounds end on an action that still predicts a violation (the linearisation cannot
+reach a safe one: the robot is already inside a hazard, or the margin is flat in the action), the layer
+searches the box: the last iterate, the proposal, the box's centre, its corners (``A <= 3``) and 16 uniform
+draws, each held over the horizon; it takes a safe one nearest the proposal, else the one of least mean
+violation over the horizon, which leaves a hazard soonest. What is still unsafe after that is counted in
+``lookahead/none_ok_rate``. (In the PointGoal1 sweep a Point robot that had entered a hazard stayed inside
+for hundreds of steps without the search: the single projection from its saturated proposal kept flipping
+between box corners.)
 
 The executed action is stored with its log-probability under the policy, ``log pi_old(a' | s)``, as for the
 look-ahead filter (lookahead.py): where the layer intervenes, PPO's ratio ``pi_theta(a'|s) / pi_old(a'|s)``
@@ -83,6 +89,7 @@ class SafetyLayer:
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
         self.settle = 1e-3  # a round that changes no action by more than this ends the rounds
+        self.escape_samples = 16  # uniform candidates of the search where no correction is safe
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
 
@@ -173,10 +180,54 @@ class SafetyLayer:
                 moved = float((nxt - b).abs().max())
                 b = nxt
         with torch.no_grad():
+            b = b.detach()
+            left = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > 0).all(1)
+            if bool(left.any()):  # no safe correction by linearisation: search the box
+                k = torch.nonzero(left).flatten()
+                b[k], left[k] = self._escape(
+                    sub_raw[k], sub_norm[k], a_sub[k], b[k], _rows_of(sub_layout, k),
+                    None if sub_vel is None else _rows_of(sub_vel, k),
+                )
             still = torch.zeros_like(unsafe)
-            still[idx] = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > 0).all(1)
-        out[idx] = b.detach()
+            still[idx] = left
+        out[idx] = b
         return out, unsafe, still
+
+    def _escape(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        proposal: torch.Tensor,
+        last: torch.Tensor,
+        layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """For the envs the rounds left unsafe: the best of a set of candidate actions (the rounds' last
+        iterate, the proposal, the box's centre, its corners when ``A <= 3``, and ``escape_samples`` uniform
+        draws), each held over the horizon. A safe one nearest the proposal if any, else the one of least
+        mean violation over the horizon (the candidate filter's score, lookahead.py: a robot inside a
+        hazard leaves it sooner). Returns the actions and which are still unsafe."""
+        k, a = last.shape
+        fixed = [last, proposal, ((self.low + self.high) / 2).expand(k, a)]
+        if a <= 3:
+            ends = [torch.stack([lo, hi]) for lo, hi in zip(self.low, self.high, strict=True)]
+            corners = torch.cartesian_prod(*ends) if a > 1 else ends[0].unsqueeze(-1)
+            fixed += [c.expand(k, a) for c in corners.reshape(-1, a)]
+        draws = self.low + (self.high - self.low) * torch.rand(k, self.escape_samples, a)
+        cand = torch.cat([torch.stack(fixed, 1), draws], 1)  # (K, M, A)
+        m = cand.shape[1]
+        rows = torch.arange(k).repeat_interleave(m)
+        rho = self.margins(
+            raw[rows], norm[rows], cand.reshape(-1, a), _rows_of(layout, rows),
+            None if velocity is None else _rows_of(velocity, rows),
+        ).reshape(k, m, -1)  # (K, M, H)
+        ok = (rho > 0).all(-1)
+        dist = (cand - proposal.unsqueeze(1)).square().sum(-1).to(rho.dtype)
+        # safe candidates rank by distance; unsafe ones after them, by mean violation
+        key = torch.where(ok, -dist, rho.clamp(max=0.0).mean(-1) - 1e6)
+        best = key.argmax(1)
+        pick = torch.arange(k)
+        return cand[pick, best], ~ok[pick, best]
 
     @staticmethod
     def _jacobian(m: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

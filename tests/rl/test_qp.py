@@ -107,3 +107,23 @@ def test_layer_iterates_to_the_nearest_action_of_a_nonlinear_model() -> None:
     out, corrected, still = layer.correct(raw, raw, torch.tensor([[1.0, 0.5]]), {})
     assert corrected.tolist() == [True] and not bool(still.any())
     assert out[0].tolist() == pytest.approx([float(np.arctanh(0.29)), 0.5], abs=1e-4)
+
+
+def test_layer_searches_the_box_where_linearisation_cannot_move() -> None:
+    """Inside the wall (x = 0.5 > 0.48) with a model that only a strong reverse moves,
+    ``x' = x - 0.1 relu(-a0 - 0.5)``: at the proposal (1, 0) the margin's gradient is zero, so no
+    linearised step moves the action, but every a0 <= -0.7 is safe (the reverse corners give x' = 0.45).
+    The layer's search of the box finds such an action."""
+
+    def reverse_only(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        dx = -0.1 * torch.relu(-a[:, 0] - 0.5)
+        return raw + torch.stack([dx, torch.zeros_like(dx)], -1)
+
+    spec = CompiledSpec(parse_spec("spec wall\nstate x = obs[0] in [-2, 2]\nstate y = obs[1] in [-2, 2]\n"
+                                   "constraint wall : x <= 0.48\n"))
+    layer = SafetyLayer(spec, reverse_only, gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
+    raw = torch.tensor([[0.5, 0.0]])
+    out, corrected, still = layer.correct(raw, raw, torch.tensor([[1.0, 0.0]]), {})
+    assert corrected.tolist() == [True] and not bool(still.any())
+    assert float(reverse_only(raw, raw, out)[0, 0]) <= 0.48
+    assert float(out[0, 0]) <= -0.7 + 1e-6
