@@ -415,8 +415,8 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "qp/no-feasibility-check",
         "rl/qp.py",
-        "ok = ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)",
-        "ok = torch.ones(k, dtype=torch.bool)",
+        "ok = valid & ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)",
+        "ok = valid",
         LAYER,
     ),
     _m(
