@@ -23,7 +23,7 @@ import numpy as np
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl.constraint import stack_objects
 
-__all__ = ["MOTION_MODES", "LayoutMotion", "extrapolate", "horizon_layouts"]
+__all__ = ["MOTION_MODES", "LayoutMotion", "extrapolate", "horizon_layouts", "pack_array", "unpack_array"]
 
 MOTION_MODES = ("constant-velocity", "static")
 
@@ -32,6 +32,24 @@ def _numeric(value: Any) -> np.ndarray | None:
     """``value`` as a float array, or None when it is ragged (an object array: sets of different sizes)."""
     arr = np.asarray(value)
     return None if arr.dtype == object else arr.astype(np.float64, copy=False)
+
+
+def pack_array(a: Any) -> dict[str, list[Any]]:
+    """An array as plain lists with its shape (a checkpoint holds no numpy arrays; ``tolist`` alone loses the
+    trailing dimensions of an empty array: an empty set of ``vec2`` objects, ``(0, 2)``, became ``[]``)."""
+    arr = np.asarray(a, dtype=np.float64)
+    return {"shape": list(arr.shape), "data": arr.reshape(-1).tolist()}
+
+
+def unpack_array(x: Any, like: Any = None) -> np.ndarray:
+    """Inverse of :func:`pack_array`. Checkpoints written before it hold plain nested lists; an empty one of
+    those takes the shape of ``like`` (the live value) where it has no elements either."""
+    if isinstance(x, dict) and "shape" in x:
+        return np.asarray(x["data"], dtype=np.float64).reshape(x["shape"])
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.size == 0 and like is not None and np.asarray(like).size == 0:
+        return arr.reshape(np.asarray(like).shape)
+    return arr
 
 
 class LayoutMotion:
@@ -67,16 +85,18 @@ class LayoutMotion:
         self.prev = self.velocity = None
 
     def state_dict(self) -> dict[str, Any]:
-        """Plain nested lists (a checkpoint holds no numpy arrays)."""
+        """Plain lists with their shapes (a checkpoint holds no numpy arrays)."""
         return {
-            "prev": None if self.prev is None else {k: v.tolist() for k, v in self.prev.items()},
-            "velocity": None if self.velocity is None else {k: v.tolist() for k, v in self.velocity.items()},
+            "prev": None if self.prev is None else {k: pack_array(v) for k, v in self.prev.items()},
+            "velocity": (
+                None if self.velocity is None else {k: pack_array(v) for k, v in self.velocity.items()}
+            ),
         }
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         prev, vel = state.get("prev"), state.get("velocity")
-        self.prev = None if prev is None else {k: np.asarray(v, dtype=np.float64) for k, v in prev.items()}
-        self.velocity = None if vel is None else {k: np.asarray(v, dtype=np.float64) for k, v in vel.items()}
+        self.prev = None if prev is None else {k: unpack_array(v) for k, v in prev.items()}
+        self.velocity = None if vel is None else {k: unpack_array(v) for k, v in vel.items()}
 
 
 def extrapolate(

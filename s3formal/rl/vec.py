@@ -28,7 +28,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from s3formal.errors import ConfigError
 from s3formal.fmt import unknown_env
 from s3formal.rl.buffer import RolloutBuffer
-from s3formal.rl.motion import LayoutMotion
+from s3formal.rl.motion import LayoutMotion, pack_array, unpack_array
 from s3formal.rl.normalize import RunningNorm
 
 __all__ = ["Collector", "PolicyFn", "make_vec_env"]
@@ -61,15 +61,17 @@ def _objects(info: dict[str, Any]) -> dict[str, Any]:
 
 
 def _layout_lists(layout: dict[str, Any], n: int) -> dict[str, list[Any]]:
-    """The layouts as plain nested lists per env (a checkpoint holds no numpy object arrays)."""
-    return {k: [np.asarray(v[i], dtype=np.float64).tolist() for i in range(n)] for k, v in layout.items()}
+    """The layouts per env, packed (:func:`pack_array`; a checkpoint holds no numpy object arrays)."""
+    return {k: [pack_array(v[i]) for i in range(n)] for k, v in layout.items()}
 
 
-def _layout_arrays(lists: dict[str, list[Any]]) -> dict[str, Any]:
-    """Inverse of :func:`_layout_lists`: ``(N, ...)`` arrays, or object arrays where sizes differ."""
+def _layout_arrays(lists: dict[str, list[Any]], like: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Inverse of :func:`_layout_lists`: ``(N, ...)`` arrays, or object arrays where sizes differ; ``like``:
+    the live layouts, for checkpoints that did not record shapes."""
     out: dict[str, Any] = {}
     for k, per_env in lists.items():
-        arrays = [np.asarray(x, dtype=np.float64) for x in per_env]
+        live = None if like is None or k not in like else like[k]
+        arrays = [unpack_array(x, None if live is None else live[i]) for i, x in enumerate(per_env)]
         if len({a.shape for a in arrays}) == 1:
             out[k] = np.stack(arrays)
         else:
@@ -202,7 +204,7 @@ class Collector:
         self.raw = state["raw"].clone()
         self.obs = self.norm(self.raw)
         if "layout" in state:
-            self.layout = _layout_arrays(state["layout"])
+            self.layout = _layout_arrays(state["layout"], self.layout)
         if self.motion is not None and "motion" in state:
             self.motion.load_state_dict(state["motion"])
         if not exact:

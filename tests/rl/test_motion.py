@@ -17,6 +17,8 @@ from s3formal.rl.lookahead import ModelLookahead
 from s3formal.rl.motion import LayoutMotion, extrapolate
 from s3formal.rl.safety_layer import SafetyLayer
 
+ROOT = Path(__file__).resolve().parents[2]
+
 # a point on a line that must stay 0.5 behind each of a set of moving points
 SPEC = CompiledSpec(
     parse_spec(
@@ -145,3 +147,42 @@ def test_lookahead_motion_is_validated(tmp_path: Path) -> None:
         resolve(TrainConfig(method="system3", lookahead_motion="static", **base))
     cfg = resolve(TrainConfig(method="system3", lookahead="model", lookahead_motion="static", **base))
     assert cfg.lookahead_motion == "static"
+
+
+def test_checkpointed_layouts_keep_the_shape_of_empty_sets() -> None:
+    """An empty set of vec2 objects is ``(0, 2)``; ``tolist`` alone made it ``[]``, and a resumed layer run
+    failed on its first step (``object set 'gremlins' of vec2 has the wrong shape``). Packed arrays keep
+    their shape; checkpoints of the old plain lists take it from the live layout."""
+    from s3formal.rl.motion import pack_array, unpack_array
+    from s3formal.rl.vec import _layout_arrays, _layout_lists
+
+    empty = np.zeros((0, 2))
+    assert unpack_array(pack_array(empty)).shape == (0, 2)
+    assert unpack_array(pack_array(np.arange(6.0).reshape(3, 2))).tolist() == [[0, 1], [2, 3], [4, 5]]
+    assert unpack_array([], like=empty).shape == (0, 2)  # a legacy checkpoint
+    layout = {"gremlins": np.zeros((4, 0, 2)), "hazards": np.ones((4, 8, 2))}
+    back = _layout_arrays(_layout_lists(layout, 4))
+    assert back["gremlins"].shape == (4, 0, 2) and np.array_equal(back["hazards"], layout["hazards"])
+    legacy = {k: [np.asarray(v[i]).tolist() for i in range(4)] for k, v in layout.items()}
+    assert _layout_arrays(legacy, layout)["gremlins"].shape == (4, 0, 2)
+
+
+def test_layer_run_on_a_world_resumes(tmp_path: Path) -> None:
+    """PointGoal1 (no gremlins: an empty set) with the safety layer, stopped after one update and resumed."""
+    from s3formal.rl.config import TrainConfig
+    from s3formal.rl.train import train
+
+    cfg = TrainConfig(
+        env_id="s3formal/PointGoal1-v0",
+        spec=str(ROOT / "specs" / "point_goal.s3"),
+        method="system3",
+        lookahead="project",
+        num_envs=2,
+        num_steps=16,
+        total_steps=64,
+        checkpoint_every=1,
+        out=str(tmp_path / "r"),
+    )
+    train(cfg, stop_after=1)
+    r = train(cfg, resume=True)
+    assert r.updates == 2
