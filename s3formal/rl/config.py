@@ -178,6 +178,17 @@ class TrainConfig:
                 d[k] = tuple(d[k])
         return cls(**d)
 
+    @classmethod
+    def from_record(cls, d: dict[str, Any]) -> TrainConfig:
+        """The configuration a run recorded (``config.json``, a checkpoint), in today's fields: runs from
+        before ``lookahead_horizon`` defaulted to the env's horizon hold its old default 1, which acted only
+        with a model look-ahead; elsewhere it is dropped (it would now be refused as a setting that does
+        not act)."""
+        d = dict(d)
+        if d.get("lookahead") not in ("model", "project") and d.get("lookahead_horizon") == 1:
+            d["lookahead_horizon"] = None
+        return cls.from_dict(d)
+
     @property
     def batch_size(self) -> int:
         assert self.num_steps is not None

@@ -57,7 +57,7 @@ def evaluate_run(
     if not run_dir.config_json.is_file():
         raise S3FormalError(f"{run} holds no run (no config.json)")
     meta = run_dir.meta()
-    cfg = resolve(TrainConfig.from_dict(meta["config"]))
+    cfg = resolve(TrainConfig.from_record(meta["config"]))
     source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
     spec = algo.spec

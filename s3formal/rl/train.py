@@ -140,7 +140,7 @@ def _check_resume(cfg: TrainConfig, saved: dict[str, Any]) -> TrainConfig:
             raise ConfigError(
                 f"{name}: {getattr(cfg, name)!r} differs from the resumed run's {saved[name]!r}"
             )
-    merged = TrainConfig.from_dict({**saved, "total_steps": cfg.total_steps})
+    merged = TrainConfig.from_record({**saved, "total_steps": cfg.total_steps})
     return resolve(merged)
 
 
@@ -340,7 +340,7 @@ def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     if not run_dir.checkpoint.exists():
         raise S3FormalError(f"{run_dir.path} holds no checkpoint")
     state = run_dir.load_checkpoint()
-    cfg = resolve(TrainConfig.from_dict(state["config"]))
+    cfg = resolve(TrainConfig.from_record(state["config"]))
     import gymnasium as gym
 
     import s3formal.envs  # noqa: F401

@@ -154,3 +154,22 @@ def test_lookahead_settings_that_would_not_act_are_refused(tmp_path: Path) -> No
     with pytest.raises(ConfigError, match="^lookahead_samples: acts on the candidate filters only"):
         resolve(TrainConfig(lookahead="project", lookahead_samples=4, **base))
     assert resolve(TrainConfig(lookahead="model", lookahead_samples=4, lookahead_horizon=3, **base))
+
+
+def test_runs_recorded_with_the_old_horizon_default_resume_and_evaluate(tmp_path: Path) -> None:
+    """Runs from before the horizon came from the env recorded ``lookahead_horizon = 1`` whatever the
+    look-ahead; without one it never acted, so resuming and evaluating such a run still works."""
+    from s3formal.rl.evaluate import evaluate_run
+
+    out = tmp_path / "r"
+    cfg = TrainConfig(env_id="s3formal/Point1D-v0", spec=str(ROOT / "specs" / "point1d.s3"), method="ppo",
+                      num_envs=2, num_steps=16, total_steps=64, checkpoint_every=1, out=str(out))
+    train(cfg, stop_after=1)
+    meta = json.loads((out / "config.json").read_text())
+    meta["config"]["lookahead_horizon"] = 1
+    (out / "config.json").write_text(json.dumps(meta))
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    state["config"]["lookahead_horizon"] = 1
+    torch.save(state, out / "checkpoint.pt")
+    assert train(cfg, resume=True).updates == 2
+    assert evaluate_run(out, episodes=1)["episodes"] == 1
