@@ -2,8 +2,8 @@
 
     python experiments/system3_multiplier.py SWEEP OUT.png
 
-For every finished System III trial (its ``updates.jsonl``) it plots, against env steps, the Lagrange
-multiplier ``lambda`` (``train/lagrange_multiplier``), the rollout's predicted violation rate (the signal
+For every System III trial of the sweep (its ``updates.jsonl``; unfinished ones are labelled so) it plots,
+against env steps, the Lagrange multiplier ``lambda`` (``train/lagrange_multiplier``), the rollout's predicted violation rate (the signal
 that drives it, smoothed over 20 updates) against the budget ``1 - satisfaction_target``, and, with the
 safety layer, the fraction of steps where the layer found no safe correction (``lookahead/none_ok_rate``).
 It prints each trial's final multiplier and its mean predicted violation rate over the last half of training.
@@ -34,8 +34,11 @@ def main(sweep: Path, out: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
     budget = None
     for t in trials:
-        if not (t / "trial.json").exists():
+        if not (t / "updates.jsonl").exists():
             continue
+        trial = t / "trial.json"
+        done = trial.exists() and json.loads(trial.read_text()).get("status") == "ok"
+        label = t.name if done else f"{t.name} (unfinished)"
         cfg = json.loads((t / "config.json").read_text())["config"]
         rows = [json.loads(line) for line in (t / "updates.jsonl").read_text().splitlines() if line]
         if not rows or "train/lagrange_multiplier" not in rows[-1]:
@@ -44,14 +47,14 @@ def main(sweep: Path, out: Path) -> None:
         step = np.array([r["step"] for r in rows], float)
         lam = np.array([r["train/lagrange_multiplier"] for r in rows], float)
         rate = np.array([r.get("constraint/predicted_violation_rate", np.nan) for r in rows], float)
-        axes[0].plot(step, lam, label=t.name)
-        axes[1].plot(step[len(step) - len(smooth(rate)) :], smooth(rate), label=t.name)
+        axes[0].plot(step, lam, label=label)
+        axes[1].plot(step[len(step) - len(smooth(rate)) :], smooth(rate), label=label)
         if "lookahead/none_ok_rate" in rows[-1]:
             none_ok = np.array([r.get("lookahead/none_ok_rate", np.nan) for r in rows], float)
-            axes[2].plot(step[len(step) - len(smooth(none_ok)) :], smooth(none_ok), label=t.name)
+            axes[2].plot(step[len(step) - len(smooth(none_ok)) :], smooth(none_ok), label=label)
         half = len(rate) // 2
         late = float(np.nanmean(rate[half:]))
-        print(f"{t.name:40s} final lambda {lam[-1]:7.2f}  predicted violation rate, 2nd half {late:.3f}")
+        print(f"{label:50s} final lambda {lam[-1]:6.2f}  predicted violation rate, 2nd half {late:.3f}")
     if budget is not None:
         axes[1].axhline(budget, color="k", ls="--", lw=1, label=f"budget {budget:.2f}")
     for ax, title in zip(
