@@ -3,9 +3,10 @@
     python experiments/system3_multiplier.py SWEEP OUT.png
 
 For every System III trial of the sweep (its ``updates.jsonl``; unfinished ones are labelled so) it plots,
-against env steps, the Lagrange multiplier ``lambda`` (``train/lagrange_multiplier``), the rollout's predicted violation rate (the signal
-that drives it, smoothed over 20 updates) against the budget ``1 - satisfaction_target``, and, with the
-safety layer, the fraction of steps where the layer found no safe correction (``lookahead/none_ok_rate``).
+against env steps, the Lagrange multiplier ``lambda`` (``train/lagrange_multiplier``), the rollout's
+predicted violation rate (the signal that drives it, smoothed over 20 updates) against the budget
+``1 - satisfaction_target``, and, with the safety layer, the fraction of steps where the layer found no
+safe correction (``lookahead/none_ok_rate``).
 It prints each trial's final multiplier and its mean predicted violation rate over the last half of training.
 """
 
