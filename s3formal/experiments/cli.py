@@ -30,11 +30,19 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
     ag.add_argument("--no-plots", action="store_true", help="tables only")
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
+
+
 def run_experiment_cmd(args: argparse.Namespace) -> int:
+    import signal
+
     from s3formal.experiments.aggregate import aggregate
     from s3formal.experiments.runner import run_experiment
     from s3formal.fmt import count
 
+    # SIGTERM (a scheduler's kill) unwinds like Ctrl-C, so the local workers are stopped with the sweep
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     summary = run_experiment(
         args.config,
         scale=args.scale,

@@ -308,10 +308,19 @@ def _local_runner(workers: int | None) -> Runner:
 
         n = workers if workers is not None else min(2, os.cpu_count() or 1)
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(n, len(todo)), mp_context=ctx) as pool:
+        pool = ProcessPoolExecutor(max_workers=min(n, len(todo)), mp_context=ctx)
+        try:
             futures = [pool.submit(run_trial, j) for j in todo]
             for fut in as_completed(futures):
                 yield fut.result()
+        except BaseException:
+            # interrupted (Ctrl-C, SIGTERM, an error): stop the trials in flight now rather than let them
+            # run on as orphans writing to the sweep; each resumes from its last atomic checkpoint
+            for proc in list(getattr(pool, "_processes", {}).values()):  # the executor's own (private)
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+        pool.shutdown()
 
     return run
 

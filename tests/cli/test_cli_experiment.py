@@ -1,4 +1,5 @@
-"""``s3formal experiment`` end to end: stale trials are refused, progress lines when not on a terminal."""
+"""``s3formal experiment`` end to end: stale trials are refused, progress lines when not on a terminal, and a
+killed sweep takes its workers with it."""
 
 from __future__ import annotations
 
@@ -88,3 +89,65 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
         recorded["lookahead_horizon"] = 1
         (run / "config.json").write_text(json.dumps({"config": recorded}))
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
+
+
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def test_sigterm_stops_the_workers_with_the_sweep(tmp_path: Path) -> None:
+    """A scheduler's kill of ``s3formal experiment`` must not leave its local workers training on as
+    orphans (two of them once trained the same trial at once after a resume)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg, out = tmp_path / "sweep.toml", tmp_path / "out"
+    cfg.write_text(SWEEP.format(spec=ROOT / "specs" / "cartpole.s3", steps=10_000_000), encoding="utf-8")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "s3formal", "experiment", str(cfg), "--out", str(out), "--workers", "1",
+         "--no-aggregate", "--no-progress"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    metrics = out / "trials" / "ppo__ConstrainedCartPole__s0" / "metrics.csv"
+    workers: list[int] = []
+    try:
+        for _ in range(600):  # the worker has started training (at most 300 s)
+            if metrics.exists() and len(metrics.read_text().splitlines()) > 2:
+                break
+            time.sleep(0.5)
+        workers += [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+        assert workers, "no worker process"
+        os.kill(proc.pid, signal.SIGTERM)
+        proc.communicate(timeout=120)
+        assert proc.returncode != 0
+        for _ in range(240):  # the workers are gone (at most 120 s)
+            if not any(_alive(w) for w in workers):
+                break
+            time.sleep(0.5)
+        assert not any(_alive(w) for w in workers)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for w in workers:  # never leave a 10M-step trial running behind a failed test
+            if _alive(w):
+                os.kill(w, signal.SIGKILL)
