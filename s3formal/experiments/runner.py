@@ -209,6 +209,9 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     # a field added to TrainConfig after the trial ran is not a change while it keeps its default, and a
     # field that does not act in this configuration is none either
     default, inert = TrainConfig().to_dict(), inert_fields(cfg)
+    for rec in (now, recorded):  # the same folder, named relative to the working directory or not
+        if isinstance(rec.get("out"), str):
+            rec["out"] = os.path.abspath(rec["out"])
     return sorted(
         k
         for k in now.keys() | recorded.keys()

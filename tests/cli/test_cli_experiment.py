@@ -151,3 +151,20 @@ def test_sigterm_stops_the_workers_with_the_sweep(tmp_path: Path) -> None:
         for w in workers:  # never leave a 10M-step trial running behind a failed test
             if _alive(w):
                 os.kill(w, signal.SIGKILL)
+
+
+def test_stale_fields_take_a_relative_and_an_absolute_folder_as_the_same(tmp_path: Path) -> None:
+    import json
+    import os
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.config import TrainConfig, resolve
+
+    run = tmp_path / "trial"
+    run.mkdir()
+    config = {"env_id": "CartPole-v1", "method": "ppo", "total_steps": 64, "seed": 0}
+    recorded = resolve(TrainConfig.from_dict({**config, "out": str(run.resolve())})).to_dict()
+    (run / "config.json").write_text(json.dumps({"config": recorded}))
+    relative = os.path.relpath(run)
+    assert stale_fields({"kind": "train", "dir": relative, "config": config}) == []
+    assert stale_fields({"kind": "train", "dir": str(run), "config": {**config, "seed": 1}}) == ["seed"]
