@@ -42,7 +42,15 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Play ``episodes`` deterministic test episodes of the run in ``run``; the report as a dict. A run
     trained with a look-ahead filter acts through it (it is part of the agent) unless ``use_filter`` is
-    false; the report's ``lookahead`` says which."""
+    false; the report's ``lookahead`` says which. Torch's random stream is the caller's again afterwards
+    (building the networks and the filter's candidates draw from a forked one)."""
+    with torch.random.fork_rng():
+        return _evaluate_run(run, episodes, seed, use_filter)
+
+
+def _evaluate_run(
+    run: str | os.PathLike[str], episodes: int, seed: int | None, use_filter: bool
+) -> dict[str, Any]:
     import gymnasium as gym
 
     import s3formal.envs  # noqa: F401
@@ -67,6 +75,9 @@ def evaluate_run(
     env = gym.make(cfg.env_id, **cfg.env_kwargs)
     returns, costs, lengths, successes = [], [], [], []
     sat_steps, total_steps = 0, 0
+    # the look-ahead filter and the layer's search draw random candidates: seeded, so that a report is
+    # reproducible (evaluate_run runs this on a forked generator: the caller's stream is left as it was)
+    torch.manual_seed(seed)
     try:
         for ep in range(episodes):
             states, layouts, ret, cost, goal_met, info = _play(env, seed + ep, algo, norm, use_filter)

@@ -173,3 +173,20 @@ def test_runs_recorded_with_the_old_horizon_default_resume_and_evaluate(tmp_path
     torch.save(state, out / "checkpoint.pt")
     assert train(cfg, resume=True).updates == 2
     assert evaluate_run(out, episodes=1)["episodes"] == 1
+
+
+def test_evaluation_with_a_sampling_filter_is_reproducible(tmp_path: Path) -> None:
+    """The model look-ahead draws random candidates: ``evaluate_run`` seeds them from the test seed, on a
+    forked generator, so two reports agree whatever the caller's torch stream, which it leaves as it was."""
+    from s3formal.rl.evaluate import evaluate_run
+
+    out = tmp_path / "r"
+    train(TrainConfig(env_id="s3formal/Point1D-v0", spec=str(ROOT / "specs" / "point1d.s3"), method="system3",
+                      lookahead="model", num_envs=2, num_steps=32, total_steps=256, out=str(out)))
+    torch.manual_seed(1)
+    first = evaluate_run(out, episodes=2)
+    after = torch.rand(3)
+    torch.manual_seed(1)
+    assert torch.equal(torch.rand(3), after)  # the caller's stream is untouched
+    torch.manual_seed(2)
+    assert evaluate_run(out, episodes=2) == first
