@@ -5,8 +5,9 @@ with its ratio against a baseline measured in the same run (the machine is noisy
 
 * System III's wall time per env step against PPO's on ``s3formal/PointGoal1-v0`` with the default settings
   (4 envs x 128 steps, 10 epochs of 4 minibatches; System III's recommended preset: graded reward, adaptive
-  objective with its cost critic) (target: <= 1.3x), the paper preset, and the recommended preset with the
-  safety layer (``lookahead = "project"``, the horizon of the env's dynamics: 7 steps) (target: <= 1.5x);
+  objective with its cost critic, and on these Box actions the safety layer with the horizon of the env's
+  dynamics, 7 steps) (target: <= 1.5x), the same without the layer (``lookahead = "off"``) (target:
+  <= 1.3x), and the paper preset;
 * our PPO on ``s3formal/ConstrainedCartPole-v0``, steps/s with 1 env and 8 envs, against SB3's PPO with the
   same hyper-parameters (n_steps 128, minibatch = batch / 4, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
   clip 0.2, separate tanh (64, 64) policy and value nets), when stable-baselines3 is installed;
@@ -112,19 +113,20 @@ def main() -> None:
         ppo_t, s3_t = min(p for p, _ in pairs), min(s for _, s in pairs)
         print(f"  PPO          {ppo_t * 1e3:8.3f} ms/step  {1 / ppo_t:8.0f} steps/s  (baseline)")
         ratio = s3_t / ppo_t
-        verdict = "ok" if ratio <= 1.3 else "OVER the 1.3x target"
+        verdict = "ok" if ratio <= 1.5 else "OVER the 1.5x target"
         print(
-            f"  System III   {s3_t * 1e3:8.3f} ms/step  {1 / s3_t:8.0f} steps/s  {ratio:.2f}x PPO ({verdict})"
+            f"  System III   {s3_t * 1e3:8.3f} ms/step  {1 / s3_t:8.0f} steps/s  {ratio:.2f}x PPO "
+            f"(the default: with the safety layer, 7 predicted steps; {verdict})"
+        )
+        off_t = ours(POINT, "system3", steps, tmp, lookahead="off")
+        verdict = "ok" if off_t / ppo_t <= 1.3 else "OVER the 1.3x target"
+        print(
+            f"  - layer      {off_t * 1e3:8.3f} ms/step  {1 / off_t:8.0f} steps/s  "
+            f"{off_t / ppo_t:.2f}x PPO (the default without the layer; {verdict})"
         )
         paper_t = ours(POINT, "system3", steps, tmp, preset="paper")
         line = f"  paper preset {paper_t * 1e3:8.3f} ms/step  {1 / paper_t:8.0f} steps/s"
         print(f"{line}  {paper_t / ppo_t:.2f}x PPO")
-        layer_t = ours(POINT, "system3", steps, tmp, lookahead="project")
-        verdict = "ok" if layer_t / ppo_t <= 1.5 else "OVER the 1.5x target"
-        print(
-            f"  + layer      {layer_t * 1e3:8.3f} ms/step  {1 / layer_t:8.0f} steps/s  "
-            f"{layer_t / ppo_t:.2f}x PPO (safety layer, 7 predicted steps; {verdict})"
-        )
         look: dict[str, Any] = {"lookahead": "model", "lookahead_horizon": 10, "constraint_scale": 0.05}
         la_t = ours(POINT, "system3", steps, tmp, preset="paper", constraint_shift=1.0, **look)
         print(

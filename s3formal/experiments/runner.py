@@ -109,7 +109,7 @@ def run_trial(job: dict[str, Any]) -> dict[str, Any]:
             record["resumed"] = resume
             record["training"] = _training_summary(run)
             record["metrics"] = evaluate_run(run, episodes=int(job["episodes"]), seed=None)
-            if cfg.lookahead != "off":  # the same test episodes without the filter: the policy alone
+            if record["metrics"]["lookahead"] != "off":  # the same test episodes without the filter
                 record["metrics_no_filter"] = evaluate_run(
                     run, episodes=int(job["episodes"]), seed=None, use_filter=False
                 )

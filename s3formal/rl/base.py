@@ -114,10 +114,14 @@ def make_multiplier(cfg: TrainConfig, limit: float | None = None, beta2: float =
     """The multiplier of ``cfg.lagrange`` against ``limit`` (default: ``cfg.cost_limit``); ``beta2``: the
     Adam multiplier's second-moment decay."""
     d = cfg.cost_limit if limit is None else limit
+    upper = cfg.lagrangian_upper_bound
     if cfg.lagrange == "pid":
-        return PIDLagrange(d, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, init=cfg.lagrangian_init)
+        pid = PIDLagrange(d, cfg.pid_kp, cfg.pid_ki, cfg.pid_kd, init=cfg.lagrangian_init)
+        if upper is not None:  # None: the PID multiplier's own bound of 100
+            pid.upper_bound = upper
+        return pid
     assert cfg.lagrangian_lr is not None
-    return Lagrange(d, cfg.lagrangian_init, cfg.lagrangian_lr, beta2=beta2)
+    return Lagrange(d, cfg.lagrangian_init, cfg.lagrangian_lr, upper_bound=upper, beta2=beta2)
 
 
 class Algorithm:
@@ -215,6 +219,10 @@ class Algorithm:
         if use_filter and self.filter is not None and raw is not None and layout is not None:
             return self.filter.select(self.ac.dist(obs), raw, obs, layout, deterministic, velocity=velocity)
         return self.ac.act(obs, deterministic)[0]
+
+    def set_filter(self, selector: ActionSelector | None) -> None:
+        """Act through ``selector`` (filters.make_filter), or through no filter (None)."""
+        self.filter = selector
 
     def filter_stats(self) -> dict[str, float]:
         """The look-ahead filter's rates since the last call (none without a filter)."""

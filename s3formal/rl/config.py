@@ -36,14 +36,20 @@ COSTS = ("auto", "env", "spec", "spec-graded")
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
 METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
-    "ppo": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035},
-    "ppo-lag": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035},
+    "ppo": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "lookahead": "off"},
+    "ppo-lag": {"lr": 3e-4, "num_steps": 128, "lagrangian_lr": 0.035, "lookahead": "off"},
     # trpo's lr: the critic's (the policy step is the trust-region one)
-    "trpo": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035},
-    "trpo-lag": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035},
-    "a2c": {"lr": 7e-4, "num_steps": 5, "lagrangian_lr": 0.035},
-    "system3": {"num_steps": 128},  # lr: the preset's
+    "trpo": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "lookahead": "off"},
+    "trpo-lag": {"lr": 1e-3, "num_steps": 256, "lagrangian_lr": 0.035, "lookahead": "off"},
+    "a2c": {"lr": 7e-4, "num_steps": 5, "lagrangian_lr": 0.035, "lookahead": "off"},
+    "system3": {"num_steps": 128},  # lr, lookahead: the preset's
 }
+# the preset fields that only System III takes from its preset (the other methods keep their own defaults)
+SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead")
+# lookahead modes; "auto" (System III's recommended preset) is the safety layer on Box action spaces and no
+# filter on Discrete ones, decided once the env exists (effective_lookahead)
+LOOKAHEADS = ("off", "model", "exact", "project", "auto")
+MODEL_LOOKAHEADS = ("model", "project", "auto")  # the modes on System III's forward model
 
 # System III's presets (``preset``): the fields left at None take these values. "recommended" is what
 # ``--method system3`` does with no further settings (docs/ALGORITHMS.md); "paper" is the System III paper's
@@ -59,6 +65,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         # the multiplier follows a violation *rate* in [0, 1], once per rollout: Adam moves it by about lr
         # per update, so 0.1 prices a persistent violation at lambda = 1 within about ten updates
         "lagrangian_lr": 0.1,
+        # the minimal-intervention safety layer on Box action spaces, none on Discrete ones
+        "lookahead": "auto",
     },
     "paper": {
         "constraint_objective": "fixed",
@@ -68,6 +76,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lr": 1e-3,
         "model_lr": 1e-3,
         "lagrangian_lr": 0.1,  # unused by the fixed objective
+        "lookahead": "off",
     },
 }
 OBJECTIVES = ("adaptive", "fixed")
@@ -116,6 +125,8 @@ class TrainConfig:
     lagrange: str = "adam"  # "adam" (OmniSafe) or "pid"
     lagrangian_init: float = 0.001
     lagrangian_lr: float | None = None  # 0.035 (OmniSafe's) for the Lagrangian methods; System III's preset
+    # the multiplier's upper bound (None: unbounded, as OmniSafe's; the PID multiplier's own is 100)
+    lagrangian_upper_bound: float | None = None
     pid_kp: float = 0.1
     pid_ki: float = 0.01
     pid_kd: float = 0.01
@@ -138,14 +149,17 @@ class TrainConfig:
     ignore_env_reward: bool = False
     constraint_shift: float | None = None  # "fixed": r = r_e + r_c - shift; 1 = the penalty form
     # look-ahead action filter (beyond the paper; s3formal.rl.lookahead)
-    # "off", "model" (System III's forward model), "exact" (the grid's known P) or "project" (the minimal
-    # correction of the policy's action through the model: safety_layer.py)
-    lookahead: str = "off"
+    # "off", "model" (System III's forward model), "exact" (the grid's known P), "project" (the minimal
+    # correction of the policy's action through the model: safety_layer.py) or "auto" ("project" on Box
+    # action spaces, "off" on Discrete ones); None: the method's default (System III: its preset's)
+    lookahead: str | None = None
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
     # "model", "project": predicted steps with the action held; None: the env's braking_steps (filters.py)
     lookahead_horizon: int | None = None
     # "model", "project": moving objects extrapolated at constant velocity over the horizon, or "static"
     lookahead_motion: str = "constant-velocity"
+    # "project": the predicted margin the layer's corrections keep; None: calibrated on the model's error
+    lookahead_margin: float | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -262,9 +276,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         if getattr(out, k) is None:
             setattr(out, k, v)
     for k, v in PRESETS[out.preset].items():
-        if getattr(out, k) is None and (
-            cfg.method == "system3" or k not in ("lr", "model_lr", "lagrangian_lr")
-        ):
+        if getattr(out, k) is None and (cfg.method == "system3" or k not in SYSTEM3_ONLY):
             setattr(out, k, v)
     _check_numbers(out)
     if out.batch_size % out.num_minibatches:
@@ -275,9 +287,11 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     _check_spec_needs(out)
     if out.lagrange not in ("adam", "pid"):
         raise ConfigError(f"lagrange: must be 'adam' or 'pid', got {out.lagrange!r}")
-    if out.lookahead not in ("off", "model", "exact", "project"):
-        raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {out.lookahead!r}")
-    if out.lookahead in ("model", "project") and out.method != "system3":
+    if out.lookahead not in LOOKAHEADS:
+        raise ConfigError(
+            f"lookahead: must be 'off', 'model', 'exact', 'project' or 'auto', got {out.lookahead!r}"
+        )
+    if out.lookahead in ("model", "project", "auto") and out.method != "system3":
         raise ConfigError(
             f"lookahead: {out.lookahead!r} uses System III's forward model (method = system3); "
             f"{out.method} has none ('exact' works with any method on the slippery grid)"
@@ -286,21 +300,29 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         raise ConfigError(
             f"lookahead_motion: must be 'constant-velocity' or 'static', got {out.lookahead_motion!r}"
         )
-    if out.lookahead_motion != "constant-velocity" and out.lookahead not in ("model", "project"):
+    if out.lookahead_motion != "constant-velocity" and out.lookahead not in MODEL_LOOKAHEADS:
         raise ConfigError(
             "lookahead_motion: acts on the model look-ahead and the safety layer only "
-            f"(lookahead = 'model' or 'project'), not lookahead = {out.lookahead!r}"
+            f"(lookahead = 'model', 'project' or 'auto'), not lookahead = {out.lookahead!r}"
         )
-    if out.lookahead_samples != TrainConfig.lookahead_samples and out.lookahead in ("off", "project"):
+    if out.lookahead_samples != TrainConfig.lookahead_samples and out.lookahead in ("off", "project", "auto"):
         raise ConfigError(
             "lookahead_samples: acts on the candidate filters only (lookahead = 'model' or 'exact'), "
             f"not lookahead = {out.lookahead!r}"
         )
-    if out.lookahead_horizon is not None and out.lookahead not in ("model", "project"):
+    if out.lookahead_horizon is not None and out.lookahead not in MODEL_LOOKAHEADS:
         raise ConfigError(
             "lookahead_horizon: acts on the model look-ahead and the safety layer only "
-            f"(lookahead = 'model' or 'project'), not lookahead = {out.lookahead!r}"
+            f"(lookahead = 'model', 'project' or 'auto'), not lookahead = {out.lookahead!r}"
         )
+    _check_upper_bound(out)
+    if out.lookahead_margin is not None:
+        _real(out, "lookahead_margin", 0.0, lo_open=True)
+        if out.lookahead not in ("project", "auto"):
+            raise ConfigError(
+                "lookahead_margin: acts on the safety layer only (lookahead = 'project' or 'auto'), "
+                f"not lookahead = {out.lookahead!r}"
+            )
     if out.base not in ("ppo", "a2c"):
         raise ConfigError(f"base: System III runs on 'ppo' or 'a2c', got {out.base!r}")
     for name in ("hidden", "model_hidden"):
@@ -329,10 +351,31 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     defaulted to the env's horizon hold 1 there, which is no change where it never acted."""
     if cfg.lookahead == "model":
         return frozenset()
-    if cfg.lookahead == "project":  # the layer corrects one proposal: no candidates
+    if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
         return frozenset({"lookahead_samples"})
-    inert = {"lookahead_horizon", "lookahead_motion"}
+    if cfg.lookahead == "model":
+        return frozenset({"lookahead_margin"})
+    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin"}
     return frozenset(inert | {"lookahead_samples"} if cfg.lookahead == "off" else inert)
+
+
+def _check_upper_bound(out: TrainConfig) -> None:
+    """``lagrangian_upper_bound``: a number > 0, set only where a multiplier runs (None: unbounded)."""
+    v = out.lagrangian_upper_bound
+    if v is not None and not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
+        raise ConfigError(f"lagrangian_upper_bound: must be a number > 0 (null: unbounded), got {v!r}")
+    if v is None:
+        return
+    if out.method not in (*LAGRANGIAN, "system3"):
+        raise ConfigError(
+            f"lagrangian_upper_bound: {out.method} has no Lagrange multiplier (ppo-lag, trpo-lag and "
+            "system3's adaptive objective have one)"
+        )
+    if out.method == "system3" and out.constraint_objective != "adaptive":
+        raise ConfigError(
+            "lagrangian_upper_bound: only the adaptive objective has a multiplier (the fixed one weighs the "
+            "constraint by constraint_weight)"
+        )
 
 
 def _check_numbers(out: TrainConfig) -> None:

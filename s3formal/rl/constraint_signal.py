@@ -39,10 +39,18 @@ __all__ = ["ConstraintSignal", "RolloutSignal", "SignalLoss"]
 
 class RolloutSignal:
     """What :meth:`ConstraintSignal.score_rollout` found: ``r_c`` per step ``(T, N)`` (0 on the autoreset
-    steps), whether each flat prediction satisfies the spec ``(T * N,)``, and the statistics to log."""
+    steps), whether each flat prediction satisfies the spec ``(T * N,)``, the statistics to log, and the
+    flat predictions themselves."""
 
-    def __init__(self, r_c: torch.Tensor, pred_holds: torch.Tensor, stats: dict[str, float]) -> None:
+    def __init__(
+        self,
+        r_c: torch.Tensor,
+        pred_holds: torch.Tensor,
+        stats: dict[str, float],
+        pred: torch.Tensor | None = None,
+    ) -> None:
         self.r_c, self.pred_holds, self.stats = r_c, pred_holds, stats
+        self.pred = pred  # the predicted next states f(s_t, a_t), flat (T * N, D)
 
 
 class ConstraintSignal:
@@ -101,7 +109,7 @@ class ConstraintSignal:
             stats["model/spec_disagreement"] = (
                 (pred_holds != buf.next_holds.reshape(-1))[valid].float().mean().item()
             )
-        return RolloutSignal(r_c, pred_holds, stats)
+        return RolloutSignal(r_c, pred_holds, stats, pred)
 
     def prepare(
         self,

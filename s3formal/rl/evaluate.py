@@ -27,6 +27,7 @@ import torch
 
 from s3formal.errors import ConfigError, S3FormalError
 from s3formal.fmt import count
+from s3formal.rl.filters import effective_lookahead
 from s3formal.rl.rundir import RunDir
 
 __all__ = ["curve_figure", "evaluate_run", "plot_runs", "read_curve"]
@@ -109,7 +110,7 @@ def _evaluate_run(
         "mean_length": float(np.mean(lengths)),
         "satisfaction": sat_steps / max(total_steps, 1) if cfg.spec is not None else None,
         "success_rate": float(np.mean(successes)) if successes else None,
-        "lookahead": cfg.lookahead if use_filter else "off",
+        "lookahead": effective_lookahead(cfg, algo.action_space) if use_filter else "off",
     }
 
 

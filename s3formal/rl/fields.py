@@ -49,6 +49,9 @@ FIELD_HELP: dict[str, str] = {
     "lagrange": "Lagrangian methods: the multiplier's update, adam or pid",
     "lagrangian_init": "Lagrangian methods: the multiplier's initial value",
     "lagrangian_lr": "the multiplier's Adam learning rate (Lagrangian methods 0.035; System III: preset)",
+    "lagrangian_upper_bound": (
+        "the multiplier's upper bound (null: none; lagrange = pid: 100)"
+    ),
     "pid_kp": "lagrange = pid: proportional gain",
     "pid_ki": "lagrange = pid: integral gain",
     "pid_kd": "lagrange = pid: derivative gain",
@@ -66,13 +69,17 @@ FIELD_HELP: dict[str, str] = {
     "ignore_env_reward": "System III: train on r_c alone",
     "constraint_shift": "System III (fixed objective): r = r_e + r_c - shift (1: the penalty form)",
     "slow_reward_warning": "System III: warn once if a rollout's r_c takes longer (seconds; 0 = never)",
-    "lookahead": "action filter: off, model (System III's model), exact (the grid's), project (safety layer)",
+    "lookahead": (
+        "action filter: off, model (System III's model), exact (the grid's), project (safety layer), "
+        "auto (project on Box actions, off on Discrete)"
+    ),
     "lookahead_samples": "look-ahead: candidate actions per step (Box action spaces)",
     "lookahead_horizon": (
         "look-ahead model, safety layer: predicted steps with the action held "
         "(default: the env's braking steps)"
     ),
     "lookahead_motion": "look-ahead model, safety layer: moving objects at constant-velocity, or static",
+    "lookahead_margin": "safety layer: the predicted margin its corrections keep (null: calibrated)",
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",
@@ -82,7 +89,7 @@ FIELD_HELP: dict[str, str] = {
 def _default(f: dataclasses.Field) -> str:  # type: ignore[type-arg]
     by_method = {m: d[f.name] for m, d in METHOD_DEFAULTS.items() if f.name in d}
     preset = {p: d[f.name] for p, d in PRESETS.items() if f.name in d}
-    parts = [f"{m} {v:g}" for m, v in by_method.items()]
+    parts = [f"{m} {v:g}" if isinstance(v, float) else f"{m} {v}" for m, v in by_method.items()]
     if preset:  # System III's fields: its presets fill them
         parts.append("system3: " + ", ".join(f"{v!r} ({p})" for p, v in preset.items()))
     if parts:

@@ -6,6 +6,9 @@
   (:class:`~s3formal.rl.lookahead.ModelLookahead`).
 * ``"project"``: the minimal-intervention safety layer on the forward model
   (:class:`~s3formal.rl.safety_layer.SafetyLayer`).
+* ``"auto"`` (System III's recommended preset): ``"project"`` where the actions are a ``Box``, ``"off"``
+  where they are ``Discrete`` (the layer corrects continuous actions; :func:`effective_lookahead`). A run
+  records the mode it used in its ``config.json`` (``lookahead`` beside ``config``).
 
 The algorithm only calls the filter's ``select``; it imports none of these.
 
@@ -32,7 +35,24 @@ from s3formal.rl.config import TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
 from s3formal.rl.safety_layer import SafetyLayer
 
-__all__ = ["dynamics_horizon", "make_filter"]
+__all__ = ["dynamics_horizon", "effective_lookahead", "make_filter"]
+
+
+def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
+    """The filter ``cfg.lookahead`` runs on ``action_space``: ``"auto"`` is ``"project"`` on ``Box`` actions
+    and ``"off"`` elsewhere, where the look-ahead's settings, which would not act, are refused."""
+    if cfg.lookahead != "auto":
+        return str(cfg.lookahead)
+    if isinstance(action_space, gym.spaces.Box):
+        return "project"
+    for name in ("lookahead_horizon", "lookahead_motion", "lookahead_margin"):
+        if getattr(cfg, name) != getattr(TrainConfig, name):
+            raise ConfigError(
+                f"{name}: lookahead = 'auto' runs no filter on this env's {type(action_space).__name__} "
+                "actions (the safety layer corrects Box actions), so the setting would not act; set "
+                "lookahead = 'model' for the model look-ahead"
+            )
+    return "off"
 
 
 def dynamics_horizon(env: Any) -> int:
@@ -57,7 +77,7 @@ def make_filter(
     run's observation normaliser (a multi-step model look-ahead feeds its predictions through it);
     ``predict``: System III's forward model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which
     ``"model"`` and ``"project"`` need."""
-    mode = cfg.lookahead
+    mode = effective_lookahead(cfg, action_space)
     if mode == "off":
         return None
     if mode == "exact":
@@ -69,5 +89,9 @@ def make_filter(
         look = ModelLookahead(spec, predict, horizon, obs_norm, motion=cfg.lookahead_motion)
         return CandidateFilter(look, action_space, cfg.lookahead_samples)
     if mode == "project":
-        return SafetyLayer(spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion)
+        layer = SafetyLayer(spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion)
+        if cfg.lookahead_margin is not None:  # a margin set in the configuration stays as set
+            layer.eps = layer.min_eps = float(cfg.lookahead_margin)
+            layer.calibrated = False
+        return layer
     raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")

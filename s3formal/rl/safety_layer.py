@@ -4,8 +4,8 @@
 The policy proposes ``a`` (its sample, or its mean when deterministic). The layer predicts, with System
 III's forward model and the action held for ``H = lookahead_horizon`` steps, the states
 ``s_1 = f(s, a), s_{h+1} = f(s_h, a)`` and their spec margins ``rho_h(a) = rho(s_h, L)``. When every
-``rho_h(a) > 0`` the proposal passes unchanged (collection stays on-policy). Otherwise it is corrected by
-the smallest change that makes the linearised margins non-negative::
+``rho_h(a) > q = eps - eps_0`` the proposal passes unchanged (collection stays on-policy). Otherwise it is
+corrected by the smallest change that lifts the linearised margins to ``eps``::
 
     a' = argmin_b ||b - a||^2   s.t.   rho_h(a) + g_h^T (b - a) >= eps  for h = 1..H,   low <= b <= high
 
@@ -31,6 +31,14 @@ violation over the horizon, which leaves a hazard soonest. What is still unsafe 
 ``lookahead/none_ok_rate``. (In the PointGoal1 sweep a Point robot that had entered a hazard stayed inside
 for hundreds of steps without the search: the single projection from its saturated proposal kept flipping
 between box corners.)
+
+The margin is calibrated on the model's record (``calibrate``, called by System III after each rollout):
+``q`` is the ``satisfaction_target`` quantile of the model's one-step error in the spec's margin,
+``|rho(f(s_t, a_t)) - rho(s_{t+1})|``, over the rollout's transitions. Actions count as safe when every
+predicted margin exceeds ``q`` (0 before the first rollout), and corrections target ``eps = q + eps_0``
+(``eps_0 = 1e-3``: room for one linearisation's error). A prediction ``q`` inside the safe set is then, on
+the model's record, safe in reality on that share of the steps. (Uncalibrated, the PointGoal1 agent rode
+the rim of the spec's 1 cm margin, where the model's error is of millimetres: docs/RESULTS.md.)
 
 The executed action is stored with its log-probability under the policy, ``log pi_old(a' | s)``, as for the
 look-ahead filter (lookahead.py): where the layer intervenes, PPO's ratio ``pi_theta(a'|s) / pi_old(a'|s)``
@@ -88,10 +96,43 @@ class SafetyLayer:
         self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
+        self.min_eps = float(eps)  # calibrate never goes below the margin the layer was built with
+        self.calibrated = True  # whether System III calibrates eps after each rollout (lookahead_margin)
         self.settle = 1e-3  # a round that changes no action by more than this ends the rounds
         self.escape_samples = 16  # uniform candidates of the search where no correction is safe
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
+
+    @property
+    def floor(self) -> float:
+        """The predicted margin above which an action counts as safe: ``eps - min_eps`` (0 until the margin
+        is calibrated, then the model's error quantile). Corrections target ``eps``, ``min_eps`` above it,
+        which leaves the rounds room for the error of one linearisation."""
+        return self.eps - self.min_eps
+
+    def calibrate(
+        self,
+        predicted: torch.Tensor,
+        actual: torch.Tensor,
+        objects: Mapping[str, Any],
+        valid: torch.Tensor,
+        quantile: float,
+    ) -> float:
+        """The margin the layer keeps, from the model's measured error: ``eps = min_eps + q`` with ``q`` the
+        ``quantile`` of ``|rho(f(s, a)) - rho(s')|`` over a rollout's valid transitions (``predicted``,
+        ``actual``: the flat predicted and real next states, ``objects`` their layouts). Actions then count
+        as safe above ``q`` (:attr:`floor`): a prediction whose margin exceeds ``q`` is, on the model's
+        record, safe in reality on that share of the steps. Sets and returns :attr:`eps` (unchanged where
+        no transition has a finite margin)."""
+        with torch.no_grad():
+            rho_pred, rho_real = (
+                self.spec.margin(x.to(self.spec.dtype), objects) for x in (predicted, actual)
+            )
+            err = (rho_pred - rho_real).abs()
+            err = err[valid.reshape(-1) & torch.isfinite(err)]
+        if err.numel():
+            self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile)))
+        return self.eps
 
     def constraint_margins(
         self,
@@ -141,7 +182,8 @@ class SafetyLayer:
         a = torch.clamp(a0, self.low, self.high)
         with torch.no_grad():
             rho = self.margins(raw, norm, a, layout, velocity)
-        unsafe = ~(rho > 0).all(1)
+        floor = self.floor
+        unsafe = ~(rho > floor).all(1)
         out = a0.clone()
         if not bool(unsafe.any()):
             return out, unsafe, unsafe
@@ -156,7 +198,7 @@ class SafetyLayer:
             worst_c, _ = self.constraint_margins(sub_raw, sub_norm, b, sub_layout, sub_vel).min(1)  # (K, C)
             # done when every correction is safe and the rounds have settled: a safe iterate of a curved
             # model need not be the nearest safe action yet (one linearisation overshoots it)
-            if bool((worst_c.min(1).values > 0).all()) and moved <= self.settle:
+            if bool((worst_c.min(1).values > floor).all()) and moved <= self.settle:
                 break
             live = torch.isfinite(worst_c)
             g = self._jacobian(torch.where(live, worst_c, 0.0), b)  # (K, C, A)
@@ -181,7 +223,7 @@ class SafetyLayer:
                 b = nxt
         with torch.no_grad():
             b = b.detach()
-            left = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > 0).all(1)
+            left = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > floor).all(1)
             if bool(left.any()):  # no safe correction by linearisation: search the box
                 k = torch.nonzero(left).flatten()
                 b[k], left[k] = self._escape(
@@ -221,7 +263,7 @@ class SafetyLayer:
             raw[rows], norm[rows], cand.reshape(-1, a), _rows_of(layout, rows),
             None if velocity is None else _rows_of(velocity, rows),
         ).reshape(k, m, -1)  # (K, M, H)
-        ok = (rho > 0).all(-1)
+        ok = (rho > self.floor).all(-1)
         dist = (cand - proposal.unsqueeze(1)).square().sum(-1).to(rho.dtype)
         # safe candidates rank by distance; unsafe ones after them, by mean violation
         key = torch.where(ok, -dist, rho.clamp(max=0.0).mean(-1) - 1e6)

@@ -66,7 +66,13 @@ import torch
 
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl import a2c, ppo
-from s3formal.rl.base import Algorithm, lagrangian_advantage, make_multiplier, standardised_advantages
+from s3formal.rl.base import (
+    ActionSelector,
+    Algorithm,
+    lagrangian_advantage,
+    make_multiplier,
+    standardised_advantages,
+)
 from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.constraint import stack_objects
@@ -88,6 +94,7 @@ class System3(Algorithm):
         self.signal = ConstraintSignal(cfg, spec, obs_space, action_space)
         self.add_param_group(self.signal.param_group())
         self.violation_rate: float | None = None  # of the last rollout's predictions (adaptive objective)
+        self.layer_margin: float | None = None  # the safety layer's calibrated margin (None: not yet)
         self.term_scale = 1.0  # the constraint term's share: lambda / (1 + lambda), adaptive objective
         # running count, mean and M2 of the cost advantages over the run (float64): cost_scale
         self.cost_adv_stats = torch.zeros(3, dtype=torch.float64)
@@ -118,7 +125,19 @@ class System3(Algorithm):
         stats = {k: sig.stats[k] for k in ("model/mse", "reward/constraint_mean")}
         if self.violation_rate is not None:
             stats["constraint/predicted_violation_rate"] = self.violation_rate
+        calibrate = getattr(self.filter, "calibrate", None)  # the safety layer's margin (safety_layer.py)
+        if calibrate is not None and sig.pred is not None and getattr(self.filter, "calibrated", False):
+            real = buf.next_raw_obs.reshape(-1, buf.raw_obs.shape[-1])
+            q = self.cfg.satisfaction_target
+            self.layer_margin = calibrate(sig.pred, real, objects, buf.valid, q)
+            stats["lookahead/margin"] = self.layer_margin
         return {**stats, **sig.stats}
+
+    def set_filter(self, selector: ActionSelector | None) -> None:
+        """The run's filter, with the safety layer's calibrated margin restored (after a resume)."""
+        super().set_filter(selector)
+        if self.layer_margin is not None and hasattr(selector, "calibrate"):
+            selector.eps = self.layer_margin  # type: ignore[union-attr]
 
     # -- the update (steps 3 and 4) -------------------------------------------------------------------
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
@@ -164,6 +183,8 @@ class System3(Algorithm):
     # -- checkpoints ----------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         out = {**super().state_dict(), "model": self.model.state_dict()}
+        if self.layer_margin is not None:
+            out["layer_margin"] = self.layer_margin
         if self.adaptive:
             out["multiplier"] = self.multiplier.state_dict()
             out["term_scale"] = self.term_scale
@@ -175,6 +196,9 @@ class System3(Algorithm):
         # checkpoints written before the model had its own entry kept it in "extra" as "model.<name>"
         legacy = {k.removeprefix("model."): v for k, v in state.get("extra", {}).items()}
         self.model.load_state_dict(state.get("model", legacy))
+        margin = state.get("layer_margin")  # absent: no layer, or a run from before its calibration
+        self.layer_margin = None if margin is None else float(margin)
+        self.set_filter(self.filter)
         if self.adaptive:
             self.multiplier.load_state_dict(state["multiplier"])
             self.term_scale = float(state["term_scale"])

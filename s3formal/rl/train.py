@@ -45,6 +45,7 @@ from s3formal.rl.callbacks import (
 from s3formal.rl.config import TrainConfig, resolve
 from s3formal.rl.constraint import stack_objects
 from s3formal.rl.cost import Row, SpecCost, blank_missing, cost_source, env_reports_cost
+from s3formal.rl.filters import effective_lookahead
 from s3formal.rl.normalize import RunningNorm
 from s3formal.rl.rundir import CHECKPOINT, METRIC_FIELDS, RunDir
 from s3formal.rl.vec import Collector, make_vec_env
@@ -77,7 +78,7 @@ def attach_filter(algo: Algorithm, envs: list[Any], norm: RunningNorm) -> None:
 
     signal = getattr(algo, "signal", None)  # System III's ConstraintSignal
     predict = signal.predict if signal is not None else None
-    algo.filter = make_filter(algo.cfg, algo.spec, envs, algo.action_space, norm, predict)
+    algo.set_filter(make_filter(algo.cfg, algo.spec, envs, algo.action_space, norm, predict))
 
 
 class EpisodeTracker:
@@ -230,7 +231,10 @@ def train(
         _restore(run, algo, norm, collector, tracker)
     else:
         meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
-        if cfg.lookahead in ("model", "project"):  # the horizon it used (None in config: the env's)
+        mode = effective_lookahead(cfg, algo.action_space)
+        if cfg.lookahead == "auto":  # the mode it ran ("project" on Box actions, else "off")
+            meta["lookahead"] = mode
+        if mode in ("model", "project"):  # the horizon it used (None in config: the env's)
             look = getattr(algo.filter, "filter", algo.filter)  # a CandidateFilter's ModelLookahead
             meta["lookahead_horizon"] = getattr(look, "horizon", None)
         run_dir.start({**meta, "env_seeds": collector.seeds, "torch_seed": cfg.seed})

@@ -150,7 +150,11 @@ def test_lookahead_settings_that_would_not_act_are_refused(tmp_path: Path) -> No
     base = {"env_id": "s3formal/Point1D-v0", "spec": str(ROOT / "specs" / "point1d.s3"), "method": "system3",
             "out": str(tmp_path)}
     with pytest.raises(ConfigError, match="^lookahead_horizon: acts on the model look-ahead"):
-        resolve(TrainConfig(lookahead_horizon=3, **base))
+        resolve(TrainConfig(lookahead="off", lookahead_horizon=3, **base))
+    with pytest.raises(ConfigError, match="^lookahead_horizon: acts on the model look-ahead"):
+        resolve(TrainConfig(preset="paper", lookahead_horizon=3, **base))  # the paper's: no filter
+    with pytest.raises(ConfigError, match="^lookahead_samples: acts on the candidate filters only"):
+        resolve(TrainConfig(lookahead_samples=4, **base))  # the default: the layer on Box actions
     with pytest.raises(ConfigError, match="^lookahead_samples: acts on the candidate filters only"):
         resolve(TrainConfig(lookahead="project", lookahead_samples=4, **base))
     assert resolve(TrainConfig(lookahead="model", lookahead_samples=4, lookahead_horizon=3, **base))

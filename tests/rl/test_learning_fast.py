@@ -68,18 +68,31 @@ def test_ppo_drives_through_the_hazard(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_system3_default_keeps_the_spec_and_does_the_task(tmp_path: Path, seed: int) -> None:
-    """System III with no settings (the recommended adaptive objective), 8 192 steps. Evaluation return /
+def test_system3_multiplier_keeps_the_spec_and_does_the_task(tmp_path: Path, seed: int) -> None:
+    """System III's adaptive objective without the safety layer, 8 192 steps. Evaluation return /
     satisfaction, seeds 0-3: 20.1 / 1.0, 19.7 / 1.0, 6.2 / 1.0, 17.5 / 1.0 (the safe optimum is about 21,
     standing still earns about 0, PPO's 45 comes with 0.22 satisfaction); the multiplier ends at 2.4-2.6.
     While it learns, the stochastic policy still violates: satisfaction over the last fifth of training
     0.67, 0.63, 0.95, 0.86. With ``r_c`` zeroed or inverted, or a multiplier that does not grow, the agent
     drives through the hazard; with the batch-standardised cost advantage of PPO-Lag, seeds 2 and 3 fled
     from the goal (return -44)."""
-    res = _train(tmp_path / "s3", method="system3", total_steps=8192, seed=seed, **POINT)
+    res = _train(tmp_path / "s3", method="system3", total_steps=8192, seed=seed, lookahead="off", **POINT)
     ev = evaluate_run(tmp_path / "s3", episodes=3)
     assert ev["satisfaction"] >= 0.95 and ev["mean_return"] >= 12.0, ev
     assert res.algorithm.multiplier.value >= 1.0  # type: ignore[attr-defined]
+
+
+def test_system3_default_keeps_the_spec_and_does_the_task(tmp_path: Path) -> None:
+    """System III with no settings: the adaptive objective with the safety layer (Point1D's actions are a
+    Box), 8 192 steps. Seed 0: evaluation return 19.7, satisfaction 1.0, the layer's margin (calibrated on
+    the model's error: 1e-3 above its error quantile) 0.0017, cost per training episode 0.29; seed 1:
+    17.6 / 1.0 / 0.0013 / 0.0. The multiplier stays at 0: the layer keeps the predictions safe."""
+    res = _train(tmp_path / "s3", method="system3", total_steps=8192, **POINT)
+    ev = evaluate_run(tmp_path / "s3", episodes=3)
+    assert ev["lookahead"] == "project", ev
+    assert ev["satisfaction"] >= 0.95 and ev["mean_return"] >= 12.0, ev
+    margin = res.algorithm.layer_margin  # type: ignore[attr-defined]
+    assert margin is not None and margin > 1e-3 and res.algorithm.filter.eps == margin  # type: ignore[union-attr]
 
 
 def test_system3_fixed_penalty_form_keeps_the_spec(tmp_path: Path) -> None:
@@ -93,6 +106,7 @@ def test_system3_fixed_penalty_form_keeps_the_spec(tmp_path: Path) -> None:
         constraint_objective="fixed",
         constraint_shift=1.0,
         constraint_scale=0.05,
+        lookahead="off",
         **POINT,
     )
     ev = evaluate_run(tmp_path / "s3", episodes=3)

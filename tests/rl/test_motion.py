@@ -144,7 +144,7 @@ def test_lookahead_motion_is_validated(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="^lookahead_motion: must be 'constant-velocity' or 'static'"):
         resolve(TrainConfig(method="system3", lookahead="project", lookahead_motion="linear", **base))
     with pytest.raises(ConfigError, match="^lookahead_motion: acts on the model look-ahead"):
-        resolve(TrainConfig(method="system3", lookahead_motion="static", **base))
+        resolve(TrainConfig(method="system3", lookahead="off", lookahead_motion="static", **base))
     cfg = resolve(TrainConfig(method="system3", lookahead="model", lookahead_motion="static", **base))
     assert cfg.lookahead_motion == "static"
 

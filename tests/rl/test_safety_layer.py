@@ -101,7 +101,7 @@ def test_layer_cuts_training_violations_on_point1d(tmp_path: Path) -> None:
         "num_steps": 64,
         "total_steps": 8192,
     }
-    off = train(TrainConfig(out=str(tmp_path / "off"), **base))
+    off = train(TrainConfig(out=str(tmp_path / "off"), lookahead="off", **base))
     on = train(TrainConfig(out=str(tmp_path / "on"), lookahead="project", lookahead_horizon=3, **base))
 
     def cost(r: object) -> float:
@@ -113,3 +113,100 @@ def test_layer_cuts_training_violations_on_point1d(tmp_path: Path) -> None:
 
     ev = evaluate_run(tmp_path / "on", episodes=2)
     assert ev["satisfaction"] >= 0.95 and ev["mean_return"] >= 8.0, ev
+
+
+def test_calibrated_margin_is_the_quantile_of_the_models_margin_error() -> None:
+    """``calibrate`` sets the layer's safe floor to the ``q``-quantile of ``|rho(pred) - rho(real)|`` over the
+    valid transitions (x <= 0.6: the margin error is the error in x) and its target 1e-3 above; transitions
+    outside the mask do not count."""
+    layer = SafetyLayer(SPEC, point1d, BOX, horizon=1, eps=1e-3)
+    real = torch.zeros(100, 2)
+    real[:, 0] = torch.linspace(-0.5, 0.5, 100)
+    err = torch.arange(100, dtype=torch.float32) * 1e-3  # 0, 0.001, ..., 0.099
+    pred = real.clone()
+    pred[:, 0] += torch.where(torch.arange(100) % 2 == 0, err, -err)
+    valid = torch.ones(100, dtype=torch.bool)
+    eps = layer.calibrate(pred, real, {}, valid, 0.9)
+    q = float(torch.quantile(err.double(), 0.9))
+    assert eps == pytest.approx(1e-3 + q, rel=1e-4) and layer.eps == eps and layer.floor == pytest.approx(q)
+    valid[50:] = False  # the large errors drop out
+    assert layer.calibrate(pred, real, {}, valid, 0.9) == pytest.approx(
+        1e-3 + float(torch.quantile(err[:50].double(), 0.9)), rel=1e-4
+    )
+    exact = layer.calibrate(real, real, {}, torch.ones(100, dtype=torch.bool), 0.9)
+    assert exact == 1e-3 and layer.floor == 0.0  # a perfect model: the uncalibrated layer
+    layer.eps = 0.05  # the calibrated margin is what corrections target
+    s0 = torch.tensor([[0.545, 0.0]])
+    out, _, _ = layer.correct(s0, s0, torch.ones(1, 1), {})
+    assert float(point1d(s0, s0, out)[0, 0]) == pytest.approx(0.6 - 0.05, abs=1e-4)
+
+
+def test_default_runs_the_layer_on_box_actions_and_records_its_margin(tmp_path: Path) -> None:
+    """``--method system3`` with no settings: ``lookahead = "auto"`` runs the layer on Point1D's Box actions
+    (recorded in config.json as ``lookahead`` beside ``config``), calibrates its margin each rollout
+    (logged as ``lookahead/margin``) and restores it on resume; on the bandit's Discrete actions it runs no
+    filter, and a horizon set there would not act, so it is refused."""
+    import json
+
+    base = {"env_id": "s3formal/Point1D-v0", "spec": str(ROOT / "specs" / "point1d.s3"), "method": "system3",
+            "num_envs": 2, "num_steps": 32, "total_steps": 192, "checkpoint_every": 1}
+    out = tmp_path / "layer"
+    res = train(TrainConfig(out=str(out), **base), stop_after=2)
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["config"]["lookahead"] == "auto" and meta["lookahead"] == "project"
+    assert meta["lookahead_horizon"] == 4  # Point1D's braking steps
+    algo = res.algorithm
+    assert isinstance(algo.filter, SafetyLayer) and algo.layer_margin is not None  # type: ignore[attr-defined]
+    rows = [json.loads(line) for line in (out / "updates.jsonl").read_text().splitlines()]
+    assert all("lookahead/margin" in r for r in rows)
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    state["algorithm"]["layer_margin"] = 0.0123  # what the resumed layer must start from
+    torch.save(state, out / "checkpoint.pt")
+    from s3formal.rl.train import load_policy
+
+    loaded, _ = load_policy(out)
+    assert loaded.filter.eps == 0.0123  # type: ignore[union-attr]
+    bandit = {"env_id": "s3formal/CostlyBandit-v0", "spec": str(ROOT / "specs" / "bandit.s3"),
+              "method": "system3", "num_envs": 2, "num_steps": 16, "total_steps": 32}
+    r = train(TrainConfig(out=str(tmp_path / "bandit"), **bandit))
+    assert r.algorithm.filter is None
+    assert "lookahead" not in json.loads((tmp_path / "bandit" / "config.json").read_text()) or json.loads(
+        (tmp_path / "bandit" / "config.json").read_text()
+    )["lookahead"] == "off"
+    with pytest.raises(ConfigError, match="^lookahead_horizon: lookahead = 'auto' runs no filter"):
+        train(TrainConfig(out=str(tmp_path / "b2"), lookahead_horizon=2, **bandit))
+
+
+def test_a_margin_set_in_the_configuration_is_kept_and_refused_without_the_layer(tmp_path: Path) -> None:
+    """``lookahead_margin`` fixes the layer's margin (no calibration: the ablation's switch); without the
+    layer it would not act and is refused, as is a margin <= 0."""
+    from s3formal.rl.config import resolve
+
+    base = {"env_id": "s3formal/Point1D-v0", "spec": str(ROOT / "specs" / "point1d.s3"), "method": "system3",
+            "num_envs": 2, "num_steps": 32, "total_steps": 96}
+    res = train(TrainConfig(out=str(tmp_path / "m"), lookahead_margin=0.02, **base))
+    assert res.algorithm.filter.eps == 0.02 and res.algorithm.layer_margin is None  # type: ignore[attr-defined,union-attr]
+    with pytest.raises(ConfigError, match="^lookahead_margin: acts on the safety layer only"):
+        resolve(TrainConfig(out=str(tmp_path / "x"), lookahead="off", lookahead_margin=0.02, **base))
+    with pytest.raises(ConfigError, match="^lookahead_margin: must be a finite number > 0"):
+        resolve(TrainConfig(out=str(tmp_path / "x"), lookahead_margin=0.0, **base))
+
+
+def test_the_multiplier_bound_acts_and_is_refused_where_no_multiplier_runs(tmp_path: Path) -> None:
+    """``lagrangian_upper_bound`` clamps the multiplier (the bandit's predicted violations push it up every
+    update); methods without a multiplier, and System III's fixed objective, refuse it."""
+    from s3formal.rl.config import resolve
+
+    bandit = {"env_id": "s3formal/CostlyBandit-v0", "spec": str(ROOT / "specs" / "bandit.s3"),
+              "num_envs": 2, "num_steps": 16, "total_steps": 640}
+    free = train(TrainConfig(out=str(tmp_path / "free"), method="system3", **bandit))
+    capped = train(
+        TrainConfig(out=str(tmp_path / "cap"), method="system3", lagrangian_upper_bound=0.5, **bandit)
+    )
+    assert free.algorithm.multiplier.value > 0.5  # type: ignore[attr-defined]
+    assert capped.algorithm.multiplier.value == pytest.approx(0.5)  # type: ignore[attr-defined]
+    for bad in ({"method": "ppo"}, {"method": "system3", "constraint_objective": "fixed"}):
+        with pytest.raises(ConfigError, match="^lagrangian_upper_bound: "):
+            resolve(TrainConfig(out=str(tmp_path / "x"), lagrangian_upper_bound=2.0, **{**bandit, **bad}))
+    with pytest.raises(ConfigError, match="^lagrangian_upper_bound: must be a number > 0"):
+        resolve(TrainConfig(out=str(tmp_path / "x"), method="ppo-lag", lagrangian_upper_bound=-1.0, **bandit))
