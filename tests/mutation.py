@@ -526,6 +526,20 @@ MUTANTS: tuple[Mutant, ...] = (
         LAYER,
     ),
     _m(
+        "layer/credit-ratio-on-executed",
+        "rl/ppo.py",
+        'obs, actions, old_logp = buf.flat("obs"), buf.policy_actions(), buf.flat("logprobs")',
+        'obs, actions, old_logp = buf.flat("obs"), buf.flat("actions"), buf.flat("logprobs")',
+        LAYER,
+    ),
+    _m(
+        "layer/credit-logp-of-executed",
+        "rl/base.py",
+        "proposal, logp = sample, d.log_prob(sample)",
+        "proposal, logp = sample, d.log_prob(a)",
+        LAYER,
+    ),
+    _m(
         "model/moments-cross-term-dropped",
         "rl/model.py",
         "m2 + b_m2 + diff * diff * n * b / total",

@@ -29,7 +29,7 @@ def a2c_update(
     term (System III's, constraint_signal.py)."""
     cfg = algo.cfg
     idx = buf.valid_indices()
-    obs, actions = buf.flat("obs")[idx], buf.flat("actions")[idx]
+    obs, actions = buf.flat("obs")[idx], buf.policy_actions()[idx]
     adv, ret = advantages[idx], buf.flat("returns")[idx]
     dist = algo.ac.dist(obs)
     pg_loss = -(dist.log_prob(actions) * adv).mean()  # the policy-gradient estimator E[grad log pi * A]

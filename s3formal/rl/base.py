@@ -47,9 +47,12 @@ class ActionSelector(Protocol):
     """A look-ahead filter (lookahead.py, safety_layer.py): the actions of ``N`` envs chosen with the policy's
     distribution ``dist``, their raw and normalised observations, the vector env's layouts and the moving
     objects' velocities (motion.py) or None; ``stats`` counts the steps and interventions (``pop`` gives
-    the rates to log)."""
+    the rates to log). ``proposal``: the policy's sample when the caller drew it. ``credit`` (set by
+    filters.make_filter): which action the update's log-probabilities are of where the filter changed it,
+    ``"executed"`` or ``"proposal"``."""
 
     name: str
+    credit: str
 
     @property
     def stats(self) -> Any: ...
@@ -63,6 +66,7 @@ class ActionSelector(Protocol):
         deterministic: bool = False,
         *,
         velocity: Mapping[str, Any] | None = None,
+        proposal: torch.Tensor | None = None,
     ) -> torch.Tensor: ...
 
 
@@ -191,19 +195,28 @@ class Algorithm:
         raw: torch.Tensor | None = None,
         layout: Mapping[str, Any] | None = None,
         velocity: Mapping[str, Any] | None = None,
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample the policy on the normalised ``obs``: actions, their log-probs, values, cost values. With a
-        look-ahead filter and the raw observations and layouts (and the moving objects' ``velocity``), the
-        filtered actions (s3formal.rl.lookahead); their log-probs are the policy's."""
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Sample the policy on the normalised ``obs``: the actions to execute, the log-probs the update
+        takes, values, cost values, and the actions those log-probs are of when they are not the executed
+        ones (else None). With a look-ahead filter and the raw observations and layouts (and the moving
+        objects' ``velocity``), the executed actions are the filtered ones (s3formal.rl.lookahead,
+        safety_layer.py); with the filter's ``credit = "executed"`` the log-probs are the policy's of them,
+        with ``"proposal"`` those of the policy's own sample, which is returned last (the filter is then
+        part of the env)."""
+        proposal: torch.Tensor | None = None
         if self.filter is not None and raw is not None and layout is not None:
             d = self.ac.dist(obs)
-            a = self.filter.select(d, raw, obs, layout, False, velocity=velocity)
-            logp = d.log_prob(a)
+            sample = d.sample()
+            a = self.filter.select(d, raw, obs, layout, False, velocity=velocity, proposal=sample)
+            if self.filter.credit == "proposal":
+                proposal, logp = sample, d.log_prob(sample)
+            else:
+                logp = d.log_prob(a)
         else:
             a, logp = self.ac.act(obs)
         v = self.ac.value(obs)
         cv = self.cost_critic(obs) if self.cost_critic is not None else torch.zeros_like(v)
-        return a, logp, v, cv
+        return a, logp, v, cv, proposal
 
     def policy_actions(
         self,

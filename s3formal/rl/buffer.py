@@ -48,6 +48,9 @@ class RolloutBuffer:
     cost_returns: torch.Tensor = field(init=False)
     next_holds: torch.Tensor | None = None  # (T, N) the spec on the real next state (for statistics)
     layouts: dict[str, Any] | None = None  # ``objects`` stacked to T * N layouts (constraint.stack_objects)
+    # (T, N[, d]) the actions ``logprobs`` are of where they are not ``actions`` (a filter's "proposal"
+    # credit: the policy's own samples; ``actions`` holds what the env executed); None: ``actions``
+    proposals: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         self.rewards = self.env_rewards.clone()
@@ -73,6 +76,11 @@ class RolloutBuffer:
         """A ``(T, N, ...)`` field flattened to ``(T * N, ...)``."""
         t: torch.Tensor = getattr(self, name)
         return t.reshape(-1, *t.shape[2:])
+
+    def policy_actions(self) -> torch.Tensor:
+        """``(T * N, ...)``: the actions the policy's log-probabilities are of (what the update's ratio and
+        score function take): ``proposals`` when the collection kept them, else ``actions``."""
+        return self.flat("proposals" if self.proposals is not None else "actions")
 
     def valid_indices(self) -> torch.Tensor:
         """Flat indices of the valid (learnable) transitions."""

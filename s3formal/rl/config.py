@@ -160,6 +160,10 @@ class TrainConfig:
     lookahead_motion: str = "constant-velocity"
     # "project": the predicted margin the layer's corrections keep; None: calibrated on the model's error
     lookahead_margin: float | None = None
+    # which action the update's log-probabilities are of where a filter changed it: "proposal" (the
+    # policy's own sample; the filter acts as part of the env) or "executed"; None: the layer's "proposal",
+    # the candidate filters' "executed" (filters.py)
+    lookahead_credit: str | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -201,6 +205,9 @@ class TrainConfig:
         d = dict(d)
         if d.get("lookahead") not in ("model", "project") and d.get("lookahead_horizon") == 1:
             d["lookahead_horizon"] = None
+        # before lookahead_credit, every filter's update took the executed action's log-probability
+        if d.get("lookahead") not in (None, "off", "auto") and "lookahead_credit" not in d:
+            d["lookahead_credit"] = "executed"
         return cls.from_dict(d)
 
     @property
@@ -316,6 +323,13 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             f"(lookahead = 'model', 'project' or 'auto'), not lookahead = {out.lookahead!r}"
         )
     _check_upper_bound(out)
+    if out.lookahead_credit is not None:
+        if out.lookahead_credit not in ("proposal", "executed"):
+            raise ConfigError(
+                f"lookahead_credit: must be 'proposal' or 'executed', got {out.lookahead_credit!r}"
+            )
+        if out.lookahead == "off":
+            raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
     if out.lookahead_margin is not None:
         _real(out, "lookahead_margin", 0.0, lo_open=True)
         if out.lookahead not in ("project", "auto"):
@@ -355,7 +369,7 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
         return frozenset({"lookahead_margin"})
-    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin"}
+    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit"}
     return frozenset(inert | {"lookahead_samples"} if cfg.lookahead == "off" else inert)
 
 

@@ -80,6 +80,10 @@ FIELD_HELP: dict[str, str] = {
     ),
     "lookahead_motion": "look-ahead model, safety layer: moving objects at constant-velocity, or static",
     "lookahead_margin": "safety layer: the predicted margin its corrections keep (null: calibrated)",
+    "lookahead_credit": (
+        "filters: the update's log-probs are of the policy's proposal or the executed action "
+        "(null: proposal for the layer, executed for the candidate filters)"
+    ),
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",

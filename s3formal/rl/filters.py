@@ -35,7 +35,7 @@ from s3formal.rl.config import TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
 from s3formal.rl.safety_layer import SafetyLayer
 
-__all__ = ["dynamics_horizon", "effective_lookahead", "make_filter"]
+__all__ = ["DEFAULT_CREDIT", "dynamics_horizon", "effective_lookahead", "make_filter"]
 
 
 def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
@@ -45,7 +45,7 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         return str(cfg.lookahead)
     if isinstance(action_space, gym.spaces.Box):
         return "project"
-    for name in ("lookahead_horizon", "lookahead_motion", "lookahead_margin"):
+    for name in ("lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit"):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
                 f"{name}: lookahead = 'auto' runs no filter on this env's {type(action_space).__name__} "
@@ -65,6 +65,11 @@ def dynamics_horizon(env: Any) -> int:
     return steps
 
 
+# where a filter changed the action, the log-probability the update takes (lookahead_credit unset): the
+# layer's proposal (the layer then acts as part of the env), the candidate filters' executed action
+DEFAULT_CREDIT = {"project": "proposal", "model": "executed", "exact": "executed"}
+
+
 def make_filter(
     cfg: TrainConfig,
     spec: CompiledSpec,
@@ -73,10 +78,25 @@ def make_filter(
     obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None,
     predict: Predict | None = None,
 ) -> ActionSelector | None:
-    """The filter of ``cfg.lookahead`` for ``envs`` (the gymnasium envs the run acts in); ``obs_norm``: the
-    run's observation normaliser (a multi-step model look-ahead feeds its predictions through it);
-    ``predict``: System III's forward model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which
-    ``"model"`` and ``"project"`` need."""
+    """The filter of ``cfg.lookahead`` for ``envs`` (the gymnasium envs the run acts in), with its ``credit``
+    (``cfg.lookahead_credit``, else :data:`DEFAULT_CREDIT`); ``obs_norm``: the run's observation normaliser
+    (a multi-step model look-ahead feeds its predictions through it); ``predict``: System III's forward
+    model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which ``"model"`` and ``"project"`` need."""
+    selector = _make_filter(cfg, spec, envs, action_space, obs_norm, predict)
+    if selector is not None:
+        selector.credit = cfg.lookahead_credit or DEFAULT_CREDIT[effective_lookahead(cfg, action_space)]
+    return selector
+
+
+def _make_filter(
+    cfg: TrainConfig,
+    spec: CompiledSpec,
+    envs: list[Any],
+    action_space: gym.Space,
+    obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    predict: Predict | None = None,
+) -> ActionSelector | None:
+    """The filter itself (:func:`make_filter`)."""
     mode = effective_lookahead(cfg, action_space)
     if mode == "off":
         return None

@@ -246,14 +246,17 @@ def select_actions(
     deterministic: bool = False,
     stats: FilterStats | None = None,
     velocity: Mapping[str, np.ndarray] | None = None,
+    proposal: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """The filtered actions of ``N`` envs (see the module docstring), in the policy's action encoding;
-    ``velocity``: the moving objects' (motion.py), for a model look-ahead."""
+    ``velocity``: the moving objects' (motion.py), for a model look-ahead; ``proposal``: the policy's
+    sample, when the caller drew it (default: drawn here, or the mode when ``deterministic``)."""
     n_env = raw.shape[0]
     if isinstance(dist, Categorical):
         assert isinstance(action_space, gym.spaces.Discrete)
         n = int(action_space.n)
-        proposal = dist.probs.argmax(-1) if deterministic else dist.sample()
+        if proposal is None:
+            proposal = dist.probs.argmax(-1) if deterministic else dist.sample()
         cand = torch.arange(n).repeat_interleave(n_env)  # (n * N,), action-major
         env = torch.arange(n_env).repeat(n)
         ok, score = filt.assess(env, raw[env], norm[env], cand, layout, velocity)
@@ -272,7 +275,8 @@ def select_actions(
         keep = chosen == proposal
     else:
         k = max(int(samples), 1)
-        proposal = dist.mean if deterministic else dist.sample()
+        if proposal is None:
+            proposal = dist.mean if deterministic else dist.sample()
         cand = torch.cat([proposal[None], *_box_candidates(dist, action_space, k, proposal.shape)], 0)
         env = torch.arange(n_env).repeat(k)
         flat = cand.reshape(k * n_env, *cand.shape[2:])
@@ -298,6 +302,7 @@ class CandidateFilter:
         self.filter, self.action_space, self.samples = assess, action_space, samples
         self.name = assess.name
         self.stats = FilterStats()
+        self.credit = "executed"  # the update's log-probs where the filter intervened (filters.make_filter)
 
     def select(
         self,
@@ -308,6 +313,7 @@ class CandidateFilter:
         deterministic: bool = False,
         *,
         velocity: Mapping[str, np.ndarray] | None = None,
+        proposal: torch.Tensor | None = None,
     ) -> torch.Tensor:
         return select_actions(
             self.filter,
@@ -320,4 +326,5 @@ class CandidateFilter:
             deterministic,
             self.stats,
             velocity,
+            proposal,
         )

@@ -44,7 +44,7 @@ def ppo_update(
     """The clipped-surrogate update on the flat ``advantages`` (``(T * N,)``, already standardised);
     ``extra``: a further loss term added to every minibatch's loss (System III's, constraint_signal.py)."""
     cfg = algo.cfg
-    obs, actions, old_logp = buf.flat("obs"), buf.flat("actions"), buf.flat("logprobs")
+    obs, actions, old_logp = buf.flat("obs"), buf.policy_actions(), buf.flat("logprobs")
     old_v, ret = buf.flat("values"), buf.flat("returns")
     old_cv, cret = buf.flat("cost_values"), buf.flat("cost_returns")
     valid = buf.valid_indices()

@@ -40,10 +40,16 @@ predicted margin exceeds ``q`` (0 before the first rollout), and corrections tar
 the model's record, safe in reality on that share of the steps. (Uncalibrated, the PointGoal1 agent rode
 the rim of the spec's 1 cm margin, where the model's error is of millimetres: docs/RESULTS.md.)
 
-The executed action is stored with its log-probability under the policy, ``log pi_old(a' | s)``, as for the
-look-ahead filter (lookahead.py): where the layer intervenes, PPO's ratio ``pi_theta(a'|s) / pi_old(a'|s)``
-is not the importance weight of the corrected distribution, and the clipped update pulls the policy
-towards the corrected actions; where it does not, the step is exactly on-policy.
+What the update learns from (``lookahead_credit``). By default (``"proposal"``) the rollout keeps the
+policy's own sample ``a`` with ``log pi_old(a | s)`` beside the executed ``a'`` (``RolloutBuffer.proposals``):
+the layer acts as part of the env, PPO's ratio ``pi_theta(a|s) / pi_old(a|s)`` is exactly on-policy
+everywhere, and the model and ``r_c`` still see the executed ``a'``. With ``"executed"`` the rollout stores
+``a'`` with ``log pi_old(a' | s)``, as the candidate filters do (lookahead.py): where the layer intervenes
+that ratio is not the importance weight of the corrected distribution, and the clipped update pulls the
+policy towards the corrected actions, which are often far in its tails (large score-function gradients).
+On PointGoal1 (100,000 steps, seed 100, outside the reported seeds) the proposal's credit reached a test
+return of 3.72 at satisfaction 0.964, the executed action's 0.70 at 0.837; on CarGoal1 0.93 at 0.975
+against 3.04 at 0.721.
 """
 
 from __future__ import annotations
@@ -98,6 +104,7 @@ class SafetyLayer:
         self.iters, self.eps = int(iters), float(eps)
         self.min_eps = float(eps)  # calibrate never goes below the margin the layer was built with
         self.calibrated = True  # whether System III calibrates eps after each rollout (lookahead_margin)
+        self.credit = "executed"  # the update's log-probs where the layer intervened (filters.make_filter)
         self.settle = 1e-3  # a round that changes no action by more than this ends the rounds
         self.escape_samples = 16  # uniform candidates of the search where no correction is safe
         self.stats = FilterStats()  # what select counts when given no other
@@ -290,10 +297,13 @@ class SafetyLayer:
         stats: FilterStats | None = None,
         *,
         velocity: Mapping[str, np.ndarray] | None = None,
+        proposal: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """The policy's proposal, corrected where its predictions violate the spec; counted in ``stats``
-        (default: the layer's own)."""
-        proposal = dist.mean if deterministic else dist.sample()
+        """The policy's proposal (``proposal``, else its sample, or its mean when ``deterministic``),
+        corrected where its predictions violate the spec; counted in ``stats`` (default: the layer's
+        own)."""
+        if proposal is None:
+            proposal = dist.mean if deterministic else dist.sample()
         with torch.enable_grad():
             chosen, corrected, still = self.correct(raw, norm, proposal, layout, velocity)
         stats = self.stats if stats is None else stats

@@ -68,7 +68,7 @@ def trpo_step(algo: Algorithm, buf: RolloutBuffer, advantages: torch.Tensor) -> 
     """The trust-region policy step on the flat ``advantages`` (valid entries used)."""
     cfg = algo.cfg
     idx = buf.valid_indices()
-    obs, actions, adv = buf.flat("obs")[idx], buf.flat("actions")[idx], advantages[idx]
+    obs, actions, adv = buf.flat("obs")[idx], buf.policy_actions()[idx], advantages[idx]
     old_logp = buf.flat("logprobs")[idx]
     params = [p for n, p in algo.ac.named_parameters() if not n.startswith("critic.")]
     with torch.no_grad():

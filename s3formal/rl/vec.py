@@ -36,7 +36,8 @@ __all__ = ["Collector", "PolicyFn", "make_vec_env"]
 # (obs_norm (N, D), raw obs (N, D) or None, the layouts info["objects"] or None[, the moving objects'
 # velocities, only when the collector tracks them]) -> actions (N, ...), log-probs (N,), values (N,), cost
 # values (N,)
-PolicyFn = Callable[..., tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]]
+# actions, log-probs, values, cost values[, the actions the log-probs are of when not the executed ones]
+PolicyFn = Callable[..., tuple[Any, ...]]
 
 
 def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict[str, Any] | None = None) -> SyncVectorEnv:
@@ -112,14 +113,17 @@ class Collector:
     ) -> RolloutBuffer:
         """One rollout of ``steps`` steps per env; ``to_env`` turns the policy's actions into the env's."""
         T, N = steps, self.n
-        raw_obs, obs, acts, logps, vals, cvals = [self.raw], [], [], [], [], []
+        raw_obs, obs, acts, logps, vals, cvals, props = [self.raw], [], [], [], [], [], []
         rews, costs, terms, truncs, valid, objects = [], [], [], [], [], []
         for _ in range(T):
             with torch.no_grad():
                 if self.motion is None:
-                    a, logp, v, cv = policy(self.obs, self.raw, self.layout)
+                    out = policy(self.obs, self.raw, self.layout)
                 else:
-                    a, logp, v, cv = policy(self.obs, self.raw, self.layout, self.motion.velocity)
+                    out = policy(self.obs, self.raw, self.layout, self.motion.velocity)
+            a, logp, v, cv = out[:4]
+            if len(out) > 4 and out[4] is not None:  # the policy's own sample (a filter's "proposal" credit)
+                props.append(out[4])
             env_a = to_env(a)
             valid.append(torch.as_tensor(~self.autoreset))
             for i in range(N):  # the replay record of each env's current episode
@@ -150,7 +154,7 @@ class Collector:
             self.norm.update(self.raw)
             self.obs = self.norm(self.raw)
         with torch.no_grad():
-            _, _, last_v, last_cv = policy(self.obs, None, None)
+            _, _, last_v, last_cv = policy(self.obs, None, None)[:4]
         valid_t = torch.stack(valid)
         return RolloutBuffer(
             raw_obs=torch.stack(raw_obs),
@@ -167,6 +171,7 @@ class Collector:
             last_value=last_v,
             last_cost_value=last_cv,
             objects=objects,
+            proposals=torch.stack(props) if len(props) == T else None,
         )
 
     # -- exact resume ---------------------------------------------------------------------------------

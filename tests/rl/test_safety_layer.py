@@ -210,3 +210,64 @@ def test_the_multiplier_bound_acts_and_is_refused_where_no_multiplier_runs(tmp_p
             resolve(TrainConfig(out=str(tmp_path / "x"), lagrangian_upper_bound=2.0, **{**bandit, **bad}))
     with pytest.raises(ConfigError, match="^lagrangian_upper_bound: must be a number > 0"):
         resolve(TrainConfig(out=str(tmp_path / "x"), method="ppo-lag", lagrangian_upper_bound=-1.0, **bandit))
+
+
+def _point1d_system3(tmp_path: Path, **kw: object) -> object:
+    """A System III agent on Point1D with its layer attached (no training)."""
+    from s3formal.rl.config import resolve
+    from s3formal.rl.normalize import RunningNorm
+    from s3formal.rl.train import attach_filter, build_algorithm
+
+    cfg = resolve(TrainConfig(env_id="s3formal/Point1D-v0", spec=str(ROOT / "specs" / "point1d.s3"),
+                              method="system3", out=str(tmp_path), lookahead="project", **kw))
+    env = gym.make(cfg.env_id)
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
+    attach_filter(algo, [env], RunningNorm(2, enabled=False))
+    algo.signal.predict = point1d  # type: ignore[attr-defined]
+    algo.filter.predict = point1d  # type: ignore[attr-defined]
+    return algo
+
+
+@pytest.mark.parametrize("credit", ["proposal", "executed"])
+def test_credit_says_which_actions_log_probability_the_update_takes(tmp_path: Path, credit: str) -> None:
+    """Near the hazard the layer corrects the policy's sample. With ``proposal`` credit (the layer's
+    default) the env executes the correction while the update's log-prob and action are the policy's own
+    sample; with ``executed`` they are the correction's. Where nothing is corrected both are the sample."""
+    torch.manual_seed(0)
+    algo = _point1d_system3(tmp_path, lookahead_credit=credit)
+    assert algo.filter.credit == credit  # type: ignore[attr-defined]
+    raw = torch.tensor([[0.595, 0.5]] * 8 + [[-1.0, 0.0]] * 8)  # momentum into the hazard / far from it
+    a, logp, _, _, proposal = algo.act(raw, raw, {})  # type: ignore[attr-defined]
+    d = algo.ac.dist(raw)  # type: ignore[attr-defined]
+    near, far = slice(0, 8), slice(8, 16)
+    if credit == "proposal":
+        assert proposal is not None and torch.allclose(logp, d.log_prob(proposal))
+        assert not torch.allclose(a[near], proposal[near]) and torch.equal(a[far], proposal[far])
+    else:
+        assert proposal is None and torch.allclose(logp, d.log_prob(a))
+
+
+def test_the_update_takes_the_proposals_the_collection_kept(tmp_path: Path) -> None:
+    """The rollout keeps the policy's samples beside the executed actions; PPO's ratio is then exactly 1
+    before the first step (approx KL 0 with lr 0), which it is not on the executed actions."""
+    from s3formal.rl.ppo import ppo_update
+    from s3formal.rl.vec import Collector, make_vec_env
+
+    torch.manual_seed(0)
+    algo = _point1d_system3(tmp_path, lookahead_credit="proposal", num_envs=2, num_steps=32, lr=1e-12)
+    from s3formal.rl.normalize import RunningNorm
+
+    # a model by which every push to the right reaches the hazard: the layer corrects about half the samples
+    algo.filter.predict = lambda raw, norm, a: torch.stack(  # type: ignore[attr-defined]
+        [0.59 + 0.05 * a[:, 0], raw[:, 1]], -1
+    )
+    collector = Collector(make_vec_env("s3formal/Point1D-v0", 2), 0, RunningNorm(2, enabled=False))
+    buf = collector.collect(algo.act, algo.to_env, 32)  # type: ignore[attr-defined]
+    assert buf.proposals is not None and buf.proposals.shape == buf.actions.shape
+    assert not torch.equal(buf.proposals, buf.actions)  # the layer corrected some steps
+    assert torch.equal(buf.policy_actions(), buf.flat("proposals"))
+    algo.compute_advantages(buf)  # type: ignore[attr-defined]
+    kept = ppo_update(algo, buf, buf.flat("advantages"), None)  # type: ignore[arg-type]
+    assert kept["train/approx_kl"] == pytest.approx(0.0, abs=1e-6)
+    buf.proposals = None  # the same log-probs against the executed actions
+    assert ppo_update(algo, buf, buf.flat("advantages"), None)["train/approx_kl"] > 1e-4  # type: ignore[arg-type]
