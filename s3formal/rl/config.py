@@ -360,17 +360,15 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
 
 
 def inert_fields(cfg: TrainConfig) -> frozenset[str]:
-    """The fields that do not act in ``cfg`` (a sweep's staleness check ignores them): the model
-    look-ahead's settings where no model look-ahead runs. Runs recorded before ``lookahead_horizon``
+    """The fields that do not act in ``cfg`` (a sweep's staleness check ignores them): the look-ahead's
+    settings where no filter of theirs runs. Runs recorded before ``lookahead_horizon``
     defaulted to the env's horizon hold 1 there, which is no change where it never acted."""
-    if cfg.lookahead == "model":
-        return frozenset()
     if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
         return frozenset({"lookahead_margin"})
-    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit"}
-    return frozenset(inert | {"lookahead_samples"} if cfg.lookahead == "off" else inert)
+    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin"}  # "exact": the grid shield's
+    return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
 
 
 def _check_upper_bound(out: TrainConfig) -> None:
