@@ -82,36 +82,26 @@ def make_filter(
     (``cfg.lookahead_credit``, else :data:`DEFAULT_CREDIT`); ``obs_norm``: the run's observation normaliser
     (a multi-step model look-ahead feeds its predictions through it); ``predict``: System III's forward
     model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which ``"model"`` and ``"project"`` need."""
-    selector = _make_filter(cfg, spec, envs, action_space, obs_norm, predict)
-    if selector is not None:
-        selector.credit = cfg.lookahead_credit or DEFAULT_CREDIT[effective_lookahead(cfg, action_space)]
-    return selector
-
-
-def _make_filter(
-    cfg: TrainConfig,
-    spec: CompiledSpec,
-    envs: list[Any],
-    action_space: gym.Space,
-    obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None,
-    predict: Predict | None = None,
-) -> ActionSelector | None:
-    """The filter itself (:func:`make_filter`)."""
     mode = effective_lookahead(cfg, action_space)
     if mode == "off":
         return None
+    selector: CandidateFilter | SafetyLayer
     if mode == "exact":
-        return CandidateFilter(GridShield(spec, grid_models(envs)), action_space, cfg.lookahead_samples)
-    if predict is None:
+        selector = CandidateFilter(GridShield(spec, grid_models(envs)), action_space, cfg.lookahead_samples)
+    elif predict is None:
         raise ConfigError(f"lookahead: {mode!r} needs System III's forward model (method = system3)")
-    horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])
-    if mode == "model":
-        look = ModelLookahead(spec, predict, horizon, obs_norm, motion=cfg.lookahead_motion)
-        return CandidateFilter(look, action_space, cfg.lookahead_samples)
-    if mode == "project":
-        layer = SafetyLayer(spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion)
-        if cfg.lookahead_margin is not None:  # a margin set in the configuration stays as set
-            layer.eps = layer.min_eps = float(cfg.lookahead_margin)
-            layer.calibrated = False
-        return layer
-    raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")
+    else:
+        horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])
+        if mode == "model":
+            look = ModelLookahead(spec, predict, horizon, obs_norm, motion=cfg.lookahead_motion)
+            selector = CandidateFilter(look, action_space, cfg.lookahead_samples)
+        elif mode == "project":
+            layer = SafetyLayer(spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion)
+            if cfg.lookahead_margin is not None:  # a margin set in the configuration stays as set
+                layer.eps = layer.min_eps = float(cfg.lookahead_margin)
+                layer.calibrated = False
+            selector = layer
+        else:
+            raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")
+    selector.credit = cfg.lookahead_credit or DEFAULT_CREDIT[mode]
+    return selector
