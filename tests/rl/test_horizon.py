@@ -210,3 +210,13 @@ def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
     assert inert("project") == inert("auto") == {"lookahead_samples"}
     assert inert("model") == {"lookahead_margin"}
     assert inert("exact") == model_settings
+
+
+def test_runs_recorded_before_the_credit_setting_keep_the_executed_actions_credit() -> None:
+    """A layer or filter run recorded before ``lookahead_credit`` trained on the executed action's
+    log-probability; read back, it keeps that, while a new layer run credits the proposal."""
+    old = TrainConfig(method="system3", lookahead="project").to_dict()
+    del old["lookahead_credit"]
+    assert TrainConfig.from_record(old).lookahead_credit == "executed"
+    assert TrainConfig.from_record({**old, "lookahead": "off"}).lookahead_credit is None
+    assert TrainConfig.from_record({**old, "lookahead_credit": "proposal"}).lookahead_credit == "proposal"
