@@ -164,6 +164,9 @@ class TrainConfig:
     # policy's own sample; the filter acts as part of the env) or "executed"; None: the layer's "proposal",
     # the candidate filters' "executed" (filters.py)
     lookahead_credit: str | None = None
+    # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
+    # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
+    intervention_cost: bool | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -208,6 +211,9 @@ class TrainConfig:
         # before lookahead_credit, every filter's update took the executed action's log-probability
         if d.get("lookahead") not in (None, "off", "auto") and "lookahead_credit" not in d:
             d["lookahead_credit"] = "executed"
+        # before intervention_cost, the cost channel counted the predicted states' violations only
+        if d.get("lookahead") in ("project", "auto") and "intervention_cost" not in d:
+            d["intervention_cost"] = False
         return cls.from_dict(d)
 
     @property
@@ -330,6 +336,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             )
         if out.lookahead == "off":
             raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
+    _check_intervention_cost(out)
     if out.lookahead_margin is not None:
         _real(out, "lookahead_margin", 0.0, lo_open=True)
         if out.lookahead not in ("project", "auto"):
@@ -367,8 +374,37 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
         return frozenset({"lookahead_margin"})
-    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin"}  # "exact": the grid shield's
+    # "exact": the grid shield's
+    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin", "intervention_cost"}
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
+
+
+def _check_intervention_cost(out: TrainConfig) -> None:
+    """``intervention_cost``: a bool, set only where it acts: System III's adaptive objective with a
+    model filter whose update credits the policy's proposals (the layer's default credit)."""
+    v = out.intervention_cost
+    if v is None:
+        return
+    if not isinstance(v, bool):
+        raise ConfigError(f"intervention_cost: must be true or false (null: on where it acts), got {v!r}")
+    if out.method != "system3" or out.constraint_objective != "adaptive":
+        raise ConfigError(
+            "intervention_cost: acts on System III's adaptive objective only (its cost channel and "
+            f"multiplier), not method = {out.method!r} with constraint_objective = "
+            f"{out.constraint_objective!r}"
+        )
+    if out.lookahead not in MODEL_LOOKAHEADS:
+        raise ConfigError(
+            "intervention_cost: counts a look-ahead filter's interventions (lookahead = 'project', 'auto' "
+            f"or 'model'), not lookahead = {out.lookahead!r}"
+        )
+    credit = out.lookahead_credit or ("executed" if out.lookahead == "model" else "proposal")
+    if credit != "proposal":
+        raise ConfigError(
+            "intervention_cost: needs the update to credit the policy's proposals (lookahead_credit = "
+            f"'proposal'), which it does not with lookahead = {out.lookahead!r} and lookahead_credit = "
+            f"{out.lookahead_credit!r}"
+        )
 
 
 def _check_upper_bound(out: TrainConfig) -> None:

@@ -84,6 +84,10 @@ FIELD_HELP: dict[str, str] = {
         "filters: the update's log-probs are of the policy's proposal or the executed action "
         "(null: proposal for the layer, executed for the candidate filters)"
     ),
+    "intervention_cost": (
+        "system3 adaptive: the cost channel and multiplier also count the filter's interventions on the "
+        "credited proposals (null: on where that holds)"
+    ),
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",

@@ -45,13 +45,19 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         return str(cfg.lookahead)
     if isinstance(action_space, gym.spaces.Box):
         return "project"
-    for name in ("lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit"):
+    names = ("lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit")
+    for name in names:
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
                 f"{name}: lookahead = 'auto' runs no filter on this env's {type(action_space).__name__} "
                 "actions (the safety layer corrects Box actions), so the setting would not act; set "
                 "lookahead = 'model' for the model look-ahead"
             )
+    if cfg.intervention_cost:  # False: no intervention is counted, which holds with no filter as well
+        raise ConfigError(
+            "intervention_cost: lookahead = 'auto' runs no filter on this env's "
+            f"{type(action_space).__name__} actions, so there are no interventions to count"
+        )
     return "off"
 
 

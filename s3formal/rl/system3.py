@@ -116,13 +116,22 @@ class System3(Algorithm):
         objects = buf.layouts if buf.layouts is not None else stack_objects(self.spec, buf.objects)
         sig = self.signal.score_rollout(buf, objects)
         r_c = sig.r_c
+        stats: dict[str, float] = {}
         if self.adaptive:  # r = r_e; the cost channel c = 1 - r_c (0 exactly on the predicted-safe steps)
-            buf.train_costs = (1.0 - r_c) * buf.valid
-            self.violation_rate = float((~sig.pred_holds)[buf.valid.reshape(-1)].float().mean())
+            cost, violated = 1.0 - r_c, ~sig.pred_holds
+            size = self.interventions(buf)
+            if size is not None:  # and the filter's interventions on the credited proposals
+                cost = torch.maximum(cost, size)
+                violated = violated | (size.reshape(-1) > 0)
+                stats["constraint/intervention_rate"] = float(
+                    (size.reshape(-1) > 0)[buf.valid.reshape(-1)].float().mean()
+                )
+            buf.train_costs = cost * buf.valid
+            self.violation_rate = float(violated[buf.valid.reshape(-1)].float().mean())
         else:  # the paper's r = r_e + r_c - shift (or r_c - shift alone)
             shaped = (r_c - float(self.cfg.constraint_shift or 0.0)) * buf.valid
             buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped
-        stats = {k: sig.stats[k] for k in ("model/mse", "reward/constraint_mean")}
+        stats.update({k: sig.stats[k] for k in ("model/mse", "reward/constraint_mean")})
         if self.violation_rate is not None:
             stats["constraint/predicted_violation_rate"] = self.violation_rate
         calibrate = getattr(self.filter, "calibrate", None)  # the safety layer's margin (safety_layer.py)
@@ -132,6 +141,29 @@ class System3(Algorithm):
             self.layer_margin = calibrate(sig.pred, real, objects, buf.valid, q)
             stats["lookahead/margin"] = self.layer_margin
         return {**stats, **sig.stats}
+
+    def interventions(self, buf: RolloutBuffer) -> torch.Tensor | None:
+        """``(T, N)``: how far the filter moved each credited proposal,
+        ``||clip(a'_t) - clip(a_t)|| / ||high - low||`` in ``[0, 1]`` (0 where the proposal passed, and on
+        autoreset steps), for ``Box`` actions (``clip`` to the action box, as the env clips); ``Discrete``
+        ones count 1 where the filter replaced the proposal. None where it does not act: without the
+        adaptive objective, without kept proposals (no filter, or the executed action's credit) or with
+        ``intervention_cost = false``."""
+        if not self.adaptive or buf.proposals is None or self.cfg.intervention_cost is False:
+            return None
+        space = self.action_space
+        if isinstance(space, gym.spaces.Box):
+            low = torch.as_tensor(space.low, dtype=torch.float32).reshape(-1)
+            high = torch.as_tensor(space.high, dtype=torch.float32).reshape(-1)
+            proposal = buf.proposals.reshape(*buf.valid.shape, -1)
+            executed = buf.actions.reshape(proposal.shape)
+            # where the filter passed the proposal the env executes it as sampled (clipped by the env)
+            gap = torch.clamp(executed, low, high) - torch.clamp(proposal, low, high)
+            size = gap.norm(dim=-1) / float((high - low).norm().clamp(min=1e-12))
+            size = torch.where((executed != proposal).any(-1), size, 0.0)
+        else:
+            size = (buf.actions != buf.proposals).float()
+        return size * buf.valid
 
     def set_filter(self, selector: ActionSelector | None) -> None:
         """The run's filter, with the safety layer's calibrated margin restored (after a resume)."""

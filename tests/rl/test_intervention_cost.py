@@ -1,0 +1,134 @@
+"""System III's intervention cost (``intervention_cost``): where the update credits the policy's proposals,
+the adaptive objective's cost channel and its multiplier's rate also count the safety layer's corrections,
+so that the policy learns to propose what the layer passes instead of leaning on it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+import torch
+
+from s3formal import CompiledSpec, load_spec
+from s3formal.errors import ConfigError
+from s3formal.rl.config import TrainConfig, inert_fields, resolve
+from s3formal.rl.normalize import RunningNorm
+from s3formal.rl.train import attach_filter, build_algorithm, train
+from s3formal.rl.vec import Collector, make_vec_env
+
+ROOT = Path(__file__).resolve().parents[2]
+POINT1D = str(ROOT / "specs" / "point1d.s3")
+SPEC = CompiledSpec(load_spec(POINT1D))  # x <= 0.6
+BANDIT = {
+    "env_id": "s3formal/CostlyBandit-v0", "spec": str(ROOT / "specs" / "bandit.s3"), "method": "system3"
+}
+
+
+def point1d(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """Point1D's exact dynamics (without the position clip): v' = 0.8 v + 0.2 a, x' = x + 0.1 v'."""
+    v = 0.8 * raw[:, 1] + 0.2 * torch.clamp(a[:, 0], -1, 1)
+    return torch.stack([raw[:, 0] + 0.1 * v, v], -1)
+
+
+def _rollout(tmp_path: Path, **kw: object) -> tuple[object, object]:
+    """A System III agent on Point1D whose layer believes every push to the right reaches the hazard (it
+    corrects about half the samples), and one rollout of 2 x 32 steps collected through it."""
+    torch.manual_seed(0)
+    cfg = resolve(TrainConfig(env_id="s3formal/Point1D-v0", spec=POINT1D, method="system3", out=str(tmp_path),
+                              num_envs=2, num_steps=32, **kw))
+    env = gym.make(cfg.env_id)
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
+    attach_filter(algo, [env], RunningNorm(2, enabled=False))
+    algo.signal.predict = point1d  # type: ignore[attr-defined]
+    algo.filter.predict = lambda raw, norm, a: torch.stack(  # type: ignore[attr-defined]
+        [0.59 + 0.05 * a[:, 0], raw[:, 1]], -1
+    )
+    collector = Collector(make_vec_env(cfg.env_id, 2), 0, RunningNorm(2, enabled=False))
+    return algo, collector.collect(algo.act, algo.to_env, 32)  # type: ignore[attr-defined]
+
+
+def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(tmp_path: Path) -> None:
+    """By default (the recommended configuration) the cost of step t is ``max(1 - r_c,t, d_t)``, with
+    ``d_t = ||a'_t - clip(a_t)|| / ||high - low||`` the correction's size, and the rate the multiplier follows
+    counts the corrected steps as violations; ``intervention_cost = false`` gives the predicted states' cost
+    and rate alone."""
+    algo, buf = _rollout(tmp_path)
+    assert algo.cfg.intervention_cost is None  # type: ignore[attr-defined]
+    stats = algo.process_rollout(buf)  # type: ignore[attr-defined]
+    prop, act = buf.proposals, buf.actions  # type: ignore[attr-defined]
+    moved = (act != prop)[..., 0]
+    size = (act.clamp(-1.0, 1.0) - prop.clamp(-1.0, 1.0)).abs()[..., 0] / 2.0
+    assert bool((moved & (prop.abs() > 1.0)[..., 0]).any())  # some corrected samples left the box
+    assert bool((~moved & (prop.abs() > 1.0)[..., 0]).any())  # and some passed samples did
+    assert 0.1 < float(moved.float().mean()) < 0.9  # the layer corrected some steps, not all
+    assert stats["constraint/intervention_rate"] == pytest.approx(float(moved.float().mean()))
+    sig = algo.signal.score_rollout(buf, {})  # type: ignore[attr-defined]
+    plain = (1.0 - sig.r_c) * buf.valid  # type: ignore[attr-defined]
+    want = torch.where(moved, torch.maximum(plain, size), plain) * buf.valid  # type: ignore[attr-defined]
+    assert torch.allclose(buf.train_costs, want, atol=1e-6)  # type: ignore[attr-defined]
+    assert bool((buf.train_costs[moved] > plain[moved]).any())  # type: ignore[attr-defined]
+    violated = (~sig.pred_holds).reshape(moved.shape) | moved
+    assert algo.violation_rate == pytest.approx(float(violated.float().mean()))  # type: ignore[attr-defined]
+
+    off, buf_off = _rollout(tmp_path / "off", intervention_cost=False)
+    assert torch.equal(buf_off.actions, buf.actions)  # type: ignore[attr-defined]  # same seed, same rollout
+    stats_off = off.process_rollout(buf_off)  # type: ignore[attr-defined]
+    assert "constraint/intervention_rate" not in stats_off
+    assert torch.allclose(buf_off.train_costs, plain, atol=1e-6)  # type: ignore[attr-defined]
+    rate_off = float((~sig.pred_holds).float().mean())
+    assert off.violation_rate == pytest.approx(rate_off)  # type: ignore[attr-defined]
+    assert algo.violation_rate > rate_off + 0.1  # type: ignore[attr-defined]
+
+
+def test_the_executed_actions_credit_keeps_no_proposals_to_count(tmp_path: Path) -> None:
+    """With ``lookahead_credit = "executed"`` the rollout keeps no proposals: nothing is counted (and the
+    setting, which would not act, is refused)."""
+    algo, buf = _rollout(tmp_path, lookahead_credit="executed")
+    assert buf.proposals is None  # type: ignore[attr-defined]
+    assert algo.interventions(buf) is None  # type: ignore[attr-defined]
+    assert "constraint/intervention_rate" not in algo.process_rollout(buf)  # type: ignore[attr-defined]
+    with pytest.raises(ConfigError, match="^intervention_cost: needs the update to credit"):
+        resolve(TrainConfig(env_id="s3formal/Point1D-v0", spec=POINT1D, method="system3", out=str(tmp_path),
+                            lookahead_credit="executed", intervention_cost=True))
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"method": "ppo-lag"}, "acts on System III's adaptive objective only"),
+        ({"constraint_objective": "fixed"}, "acts on System III's adaptive objective only"),
+        ({"lookahead": "off"}, "counts a look-ahead filter's interventions"),
+        ({"lookahead": "model"}, "needs the update to credit the policy's proposals"),
+        ({"intervention_cost": 1}, "must be true or false"),
+    ],
+)
+def test_intervention_cost_is_refused_where_it_would_not_act(
+    tmp_path: Path, extra: dict[str, object], message: str
+) -> None:
+    base: dict[str, object] = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3",
+                               "out": str(tmp_path), "intervention_cost": True}
+    with pytest.raises(ConfigError, match=f"^intervention_cost: {message}"):
+        resolve(TrainConfig(**{**base, **extra}))  # type: ignore[arg-type]
+    ok = resolve(TrainConfig(**{**base, "lookahead": "model", "lookahead_credit": "proposal"}))  # type: ignore[arg-type]
+    assert ok.intervention_cost is True
+
+
+def test_on_discrete_actions_auto_runs_no_layer_and_refuses_the_setting(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="^intervention_cost: lookahead = 'auto' runs no filter"):
+        train(TrainConfig(out=str(tmp_path / "on"), num_envs=2, num_steps=16, total_steps=32,
+                          intervention_cost=True, **BANDIT))  # type: ignore[arg-type]
+    res = train(TrainConfig(out=str(tmp_path / "off"), num_envs=2, num_steps=16, total_steps=32,
+                            intervention_cost=False, **BANDIT))  # type: ignore[arg-type]
+    assert res.algorithm.filter is None
+
+
+def test_runs_recorded_before_the_setting_ran_without_it() -> None:
+    """A recorded layer run without the field counted no interventions; where no filter runs it is inert
+    (a sweep's staleness check ignores it)."""
+    old = {"env_id": "s3formal/PointGoal1-v0", "method": "system3", "lookahead": "auto"}
+    assert TrainConfig.from_record(old).intervention_cost is False
+    assert TrainConfig.from_record({**old, "lookahead": "off"}).intervention_cost is None
+    assert TrainConfig.from_record({**old, "intervention_cost": None}).intervention_cost is None
+    assert "intervention_cost" in inert_fields(TrainConfig(lookahead="off"))
+    assert "intervention_cost" not in inert_fields(TrainConfig(lookahead="auto"))
