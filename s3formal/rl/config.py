@@ -164,6 +164,9 @@ class TrainConfig:
     # policy's own sample; the filter acts as part of the env) or "executed"; None: the layer's "proposal",
     # the candidate filters' "executed" (filters.py)
     lookahead_credit: str | None = None
+    # "project": what follows the checked action over the horizon: "hold" (the action held) or "backup"
+    # (the best of the held action and constant backup actions: safety_layer.py); None: the layer's default
+    lookahead_plan: str | None = None
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
     # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
     intervention_cost: bool | None = None
@@ -211,6 +214,9 @@ class TrainConfig:
         # before lookahead_credit, every filter's update took the executed action's log-probability
         if d.get("lookahead") not in (None, "off", "auto") and "lookahead_credit" not in d:
             d["lookahead_credit"] = "executed"
+        # before lookahead_plan, the layer held the checked action over the horizon
+        if d.get("lookahead") in ("project", "auto") and "lookahead_plan" not in d:
+            d["lookahead_plan"] = "hold"
         # before intervention_cost, the cost channel counted the predicted states' violations only
         if d.get("lookahead") in ("project", "auto") and "intervention_cost" not in d:
             d["intervention_cost"] = False
@@ -337,6 +343,14 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         if out.lookahead == "off":
             raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
     _check_intervention_cost(out)
+    if out.lookahead_plan is not None:
+        if out.lookahead_plan not in ("hold", "backup"):
+            raise ConfigError(f"lookahead_plan: must be 'hold' or 'backup', got {out.lookahead_plan!r}")
+        if out.lookahead not in ("project", "auto"):
+            raise ConfigError(
+                "lookahead_plan: acts on the safety layer only (lookahead = 'project' or 'auto'), "
+                f"not lookahead = {out.lookahead!r}"
+            )
     if out.lookahead_margin is not None:
         _real(out, "lookahead_margin", 0.0, lo_open=True)
         if out.lookahead not in ("project", "auto"):
@@ -373,9 +387,11 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
-        return frozenset({"lookahead_margin"})
+        return frozenset({"lookahead_margin", "lookahead_plan"})
     # "exact": the grid shield's
-    inert = {"lookahead_horizon", "lookahead_motion", "lookahead_margin", "intervention_cost"}
+    inert = {
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "intervention_cost"
+    }
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
 
 

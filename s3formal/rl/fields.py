@@ -84,6 +84,10 @@ FIELD_HELP: dict[str, str] = {
         "filters: the update's log-probs are of the policy's proposal or the executed action "
         "(null: proposal for the layer, executed for the candidate filters)"
     ),
+    "lookahead_plan": (
+        "safety layer: after the checked action, the action held (hold) or the best of it and constant "
+        "backup actions (backup) (null: the layer's default)"
+    ),
     "intervention_cost": (
         "system3 adaptive: the cost channel and multiplier also count the filter's interventions on the "
         "credited proposals (null: on where that holds)"

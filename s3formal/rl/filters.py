@@ -35,7 +35,7 @@ from s3formal.rl.config import TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
 from s3formal.rl.safety_layer import SafetyLayer
 
-__all__ = ["DEFAULT_CREDIT", "dynamics_horizon", "effective_lookahead", "make_filter"]
+__all__ = ["DEFAULT_CREDIT", "DEFAULT_PLAN", "dynamics_horizon", "effective_lookahead", "make_filter"]
 
 
 def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
@@ -45,8 +45,9 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         return str(cfg.lookahead)
     if isinstance(action_space, gym.spaces.Box):
         return "project"
-    names = ("lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit")
-    for name in names:
+    for name in (
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan"
+    ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
                 f"{name}: lookahead = 'auto' runs no filter on this env's {type(action_space).__name__} "
@@ -74,6 +75,8 @@ def dynamics_horizon(env: Any) -> int:
 # where a filter changed the action, the log-probability the update takes (lookahead_credit unset): the
 # layer's proposal (the layer then acts as part of the env), the candidate filters' executed action
 DEFAULT_CREDIT = {"project": "proposal", "model": "executed", "exact": "executed"}
+# what follows the action the layer checks over its horizon (lookahead_plan unset; safety_layer.py)
+DEFAULT_PLAN = "hold"
 
 
 def make_filter(
@@ -106,6 +109,7 @@ def make_filter(
             if cfg.lookahead_margin is not None:  # a margin set in the configuration stays as set
                 layer.eps = layer.min_eps = float(cfg.lookahead_margin)
                 layer.calibrated = False
+            layer.set_plan(cfg.lookahead_plan or DEFAULT_PLAN)
             selector = layer
         else:
             raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")

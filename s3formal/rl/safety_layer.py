@@ -68,7 +68,21 @@ from s3formal.eval.inputs import take_layouts
 from s3formal.rl.lookahead import FilterStats, Predict, layout_rows
 from s3formal.rl.qp import min_norm_point
 
-__all__ = ["SafetyLayer"]
+__all__ = ["PLANS", "SafetyLayer", "backup_actions"]
+
+PLANS = ("hold", "backup")  # lookahead_plan: what follows the checked action over the horizon
+
+
+def backup_actions(low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """``(P, A)``: the constant actions the ``"backup"`` plan may hold after the checked one: the grid of
+    ``{low, centre, high}`` in every dimension (``3^A`` actions, among them full reverse and coasting) where
+    ``A <= 3``, else the box's centre alone."""
+    mid = (low + high) / 2
+    if low.numel() > 3:
+        return mid.unsqueeze(0)
+    levels = [torch.stack([lo, m, hi]) for lo, m, hi in zip(low, mid, high, strict=True)]
+    grid = torch.cartesian_prod(*levels) if len(levels) > 1 else levels[0].unsqueeze(-1)
+    return grid.reshape(-1, low.numel())
 
 
 def _rows_of(arrays: Mapping[str, Any], idx: torch.Tensor) -> dict[str, Any]:
@@ -109,6 +123,19 @@ class SafetyLayer:
         self.escape_samples = 16  # uniform candidates of the search where no correction is safe
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
+        self.backups: torch.Tensor | None = None  # plan "hold": None; "backup": set_plan's actions (P, A)
+
+    @property
+    def plan(self) -> str:
+        """What follows the action over the horizon: ``"hold"`` (the action held) or ``"backup"``."""
+        return "hold" if self.backups is None else "backup"
+
+    def set_plan(self, plan: str) -> None:
+        """``"hold"``: the action is held over the horizon. ``"backup"``: after it, the best of the held
+        action and :func:`backup_actions` (the box's centre, and its ``3^A`` grid where ``A <= 3``), held."""
+        if plan not in PLANS:
+            raise ConfigError(f"lookahead_plan: must be one of {', '.join(PLANS)}, got {plan!r}")
+        self.backups = None if plan == "hold" else backup_actions(self.low, self.high)
 
     @property
     def floor(self) -> float:
@@ -148,13 +175,16 @@ class SafetyLayer:
         actions: torch.Tensor,
         layout: Mapping[str, Any],
         velocity: Mapping[str, np.ndarray] | None = None,
+        then: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """``(N, H, C)``: each constraint's margin on each predicted state, the action held (differentiable
-        in it); the ``h``-th state against the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
+        """``(N, H, C)``: each constraint's margin on each predicted state, ``actions`` first and then
+        ``then`` (``(N, A)``; None: the actions held), differentiable in both; the ``h``-th state against
+        the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
         n = raw.shape[0]
         states = []
         for h in range(self.horizon):
-            raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
+            act = actions if h == 0 or then is None else then
+            raw = self.predict(raw, norm if h == 0 else self.normalise(raw), act)
             states.append(raw)
         pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * N, D), step-major
         moving = velocity if self.motion != "static" else None
@@ -169,12 +199,40 @@ class SafetyLayer:
         actions: torch.Tensor,
         layout: Mapping[str, Any],
         velocity: Mapping[str, np.ndarray] | None = None,
+        then: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``(N, H)``: the spec's margin (the min over its constraints) on each predicted state."""
-        cols = self.constraint_margins(raw, norm, actions, layout, velocity)
+        cols = self.constraint_margins(raw, norm, actions, layout, velocity, then)
         if cols.shape[-1] == 0:
             return torch.full(cols.shape[:2], torch.inf, dtype=cols.dtype)
         return cols.amin(-1)
+
+    def planned(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        layout: Mapping[str, Any],
+        velocity: Mapping[str, np.ndarray] | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The plan's margins ``(N, H)`` (no gradient), the continuation it chose ``(N, A)`` and where that
+        is the held action ``(N,)``: with plan ``"hold"`` the action held; with ``"backup"`` the continuation
+        (the held action first, then the backup actions) whose worst predicted margin is largest."""
+        n = raw.shape[0]
+        with torch.no_grad():
+            if self.backups is None:
+                held = torch.ones(n, dtype=torch.bool)
+                return self.margins(raw, norm, actions, layout, velocity), actions, held
+            then = torch.cat([actions.unsqueeze(1), self.backups.expand(n, -1, -1)], 1)  # (N, P, A)
+            p = then.shape[1]
+            rows = torch.arange(n).repeat_interleave(p)
+            rho = self.margins(
+                raw[rows], norm[rows], actions[rows], _rows_of(layout, rows),
+                None if velocity is None else _rows_of(velocity, rows), then.reshape(n * p, -1),
+            ).reshape(n, p, -1)
+            best = rho.amin(-1).argmax(1)  # ties: the first, the held action
+            pick = torch.arange(n)
+            return rho[pick, best], then[pick, best], best == 0
 
     def correct(
         self,
@@ -187,8 +245,7 @@ class SafetyLayer:
         """The corrected actions, which envs were corrected, and which still predict a violation."""
         a0 = actions.detach().float()
         a = torch.clamp(a0, self.low, self.high)
-        with torch.no_grad():
-            rho = self.margins(raw, norm, a, layout, velocity)
+        rho = self.planned(raw, norm, a, layout, velocity)[0]
         floor = self.floor
         unsafe = ~(rho > floor).all(1)
         out = a0.clone()
@@ -201,8 +258,13 @@ class SafetyLayer:
         a_sub = b.clone()  # the proposals, clipped: the QP's centre
         moved = torch.inf  # the last round's largest change of an action
         for _ in range(self.iters):
+            then: torch.Tensor | None = None  # plan "hold": b held
+            if self.backups is not None:  # the continuation keeping b safest, fixed for this round
+                _, then, hold = self.planned(sub_raw, sub_norm, b, sub_layout, sub_vel)
             b.requires_grad_(True)
-            worst_c, _ = self.constraint_margins(sub_raw, sub_norm, b, sub_layout, sub_vel).min(1)  # (K, C)
+            if then is not None:
+                then = torch.where(hold.unsqueeze(-1), b, then)  # a held action moves with b
+            worst_c, _ = self.constraint_margins(sub_raw, sub_norm, b, sub_layout, sub_vel, then).min(1)
             # done when every correction is safe and the rounds have settled: a safe iterate of a curved
             # model need not be the nearest safe action yet (one linearisation overshoots it)
             if bool((worst_c.min(1).values > floor).all()) and moved <= self.settle:
@@ -230,7 +292,7 @@ class SafetyLayer:
                 b = nxt
         with torch.no_grad():
             b = b.detach()
-            left = ~(self.margins(sub_raw, sub_norm, b, sub_layout, sub_vel) > floor).all(1)
+            left = ~(self.planned(sub_raw, sub_norm, b, sub_layout, sub_vel)[0] > floor).all(1)
             if bool(left.any()):  # no safe correction by linearisation: search the box
                 k = torch.nonzero(left).flatten()
                 b[k], left[k] = self._escape(
@@ -266,10 +328,10 @@ class SafetyLayer:
         cand = torch.cat([torch.stack(fixed, 1), draws], 1)  # (K, M, A)
         m = cand.shape[1]
         rows = torch.arange(k).repeat_interleave(m)
-        rho = self.margins(
+        rho = self.planned(
             raw[rows], norm[rows], cand.reshape(-1, a), _rows_of(layout, rows),
             None if velocity is None else _rows_of(velocity, rows),
-        ).reshape(k, m, -1)  # (K, M, H)
+        )[0].reshape(k, m, -1)  # (K, M, H)
         ok = (rho > self.floor).all(-1)
         dist = (cand - proposal.unsqueeze(1)).square().sum(-1).to(rho.dtype)
         # safe candidates rank by distance; unsafe ones after them, by mean violation
