@@ -144,8 +144,8 @@ class System3(Algorithm):
 
     def interventions(self, buf: RolloutBuffer) -> torch.Tensor | None:
         """``(T, N)``: how far the filter moved each credited proposal,
-        ``||clip(a'_t) - clip(a_t)|| / ||high - low||`` in ``[0, 1]`` (0 where the proposal passed, and on
-        autoreset steps), for ``Box`` actions (``clip`` to the action box, as the env clips); ``Discrete``
+        ``||clip(a'_t) - clip(a_t)|| / ||high - low||`` in ``[0, 1]`` (0 where the proposal passed), for
+        ``Box`` actions (``clip`` to the action box, as the env clips); ``Discrete``
         ones count 1 where the filter replaced the proposal. None where it does not act: without the
         adaptive objective, without kept proposals (no filter, or the executed action's credit) or with
         ``intervention_cost = false``."""
@@ -157,13 +157,10 @@ class System3(Algorithm):
             high = torch.as_tensor(space.high, dtype=torch.float32).reshape(-1)
             proposal = buf.proposals.reshape(*buf.valid.shape, -1)
             executed = buf.actions.reshape(proposal.shape)
-            # where the filter passed the proposal the env executes it as sampled (clipped by the env)
+            # the env clips both alike, so a proposal the filter passed (executed as sampled) gives 0
             gap = torch.clamp(executed, low, high) - torch.clamp(proposal, low, high)
-            size = gap.norm(dim=-1) / float((high - low).norm().clamp(min=1e-12))
-            size = torch.where((executed != proposal).any(-1), size, 0.0)
-        else:
-            size = (buf.actions != buf.proposals).float()
-        return size * buf.valid
+            return gap.norm(dim=-1) / float((high - low).norm().clamp(min=1e-12))
+        return (buf.actions != buf.proposals).float()
 
     def set_filter(self, selector: ActionSelector | None) -> None:
         """The run's filter, with the safety layer's calibrated margin restored (after a resume)."""

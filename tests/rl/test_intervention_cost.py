@@ -132,3 +132,17 @@ def test_runs_recorded_before_the_setting_ran_without_it() -> None:
     assert TrainConfig.from_record({**old, "intervention_cost": None}).intervention_cost is None
     assert "intervention_cost" in inert_fields(TrainConfig(lookahead="off"))
     assert "intervention_cost" not in inert_fields(TrainConfig(lookahead="auto"))
+
+
+def test_a_replaced_discrete_proposal_counts_one(tmp_path: Path) -> None:
+    """On ``Discrete`` actions (a model look-ahead with the proposal's credit) a replaced proposal counts 1
+    and a kept one 0."""
+    from types import SimpleNamespace
+
+    cfg = resolve(TrainConfig(out=str(tmp_path), lookahead="model", lookahead_credit="proposal", **BANDIT))  # type: ignore[arg-type]
+    env = gym.make(cfg.env_id)
+    spec = CompiledSpec(load_spec(BANDIT["spec"]))
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, spec)
+    buf = SimpleNamespace(proposals=torch.tensor([[0, 1], [1, 1]]), actions=torch.tensor([[0, 0], [1, 0]]),
+                          valid=torch.ones(2, 2, dtype=torch.bool))
+    assert algo.interventions(buf).tolist() == [[0.0, 1.0], [0.0, 1.0]]  # type: ignore[attr-defined]
