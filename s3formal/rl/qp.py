@@ -33,24 +33,33 @@ class MinNorm(NamedTuple):
 
 
 def min_norm_point(g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9) -> MinNorm:
-    """``argmin ||d|| s.t. g d >= e`` per problem; ``g`` is ``(K, R, A)``, ``e`` is ``(K, R)``."""
+    """``argmin ||d|| s.t. g d >= e`` per problem; ``g`` is ``(K, R, A)``, ``e`` is ``(K, R)``. The row sets
+    of one size are solved in one batch; ties keep the first candidate (the empty set, then the sets in
+    ``itertools.combinations`` order)."""
     g, e = g.detach().to(torch.float64), e.detach().to(torch.float64)
     k, r, a = g.shape
     norm = g.norm(dim=-1)
     live = norm > 0
     scale = torch.where(live, norm, torch.ones_like(norm))
     gs, es = g / scale.unsqueeze(-1), e / scale  # unit rows: a violation is a distance
-    best = torch.zeros(k, a, dtype=torch.float64)
-    best_norm = torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64)  # d = 0 feasible
+    cands = [torch.zeros(k, 1, a, dtype=torch.float64)]  # (K, M, A), the empty set first: d = 0
+    norms = [torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64).unsqueeze(1)]
     for size in range(1, min(a, r) + 1):
-        for rows in itertools.combinations(range(r), size):
-            d, valid = _equality_point(gs[:, list(rows)], es[:, list(rows)])
-            ok = valid & ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)
-            n = d.norm(dim=-1)
-            better = ok & (n < best_norm)
-            best = torch.where(better.unsqueeze(-1), d, best)
-            best_norm = torch.where(better, n, best_norm)
-    return MinNorm(best, torch.isfinite(best_norm))
+        sets = torch.tensor(list(itertools.combinations(range(r), size)))  # (S, size)
+        m = sets.shape[0]
+        d, valid = _equality_point(
+            gs[:, sets].reshape(k * m, size, a), es[:, sets].reshape(k * m, size)
+        )
+        d, valid = d.reshape(k, m, a), valid.reshape(k, m)
+        ok = valid & ((d @ gs.transpose(1, 2)) >= es.unsqueeze(1) - tol).all(-1)  # (K, S)
+        cands.append(d)
+        norms.append(torch.where(ok, d.norm(dim=-1), torch.inf))
+    n = torch.cat(norms, 1)
+    best = n.argmin(1)  # the first of the least norms
+    pick = torch.arange(k)
+    found = torch.isfinite(n[pick, best])
+    d = torch.where(found.unsqueeze(-1), torch.cat(cands, 1)[pick, best], 0.0)
+    return MinNorm(d, found)
 
 
 def _equality_point(g: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -257,6 +257,7 @@ class SafetyLayer:
         sub_vel = None if velocity is None else _rows_of(velocity, idx)
         a_sub = b.clone()  # the proposals, clipped: the QP's centre
         moved = torch.inf  # the last round's largest change of an action
+        settled = False  # the rounds ended on safe predictions (no need to predict them again)
         for _ in range(self.iters):
             then: torch.Tensor | None = None  # plan "hold": b held
             if self.backups is not None:  # the continuation keeping b safest, fixed for this round
@@ -268,6 +269,7 @@ class SafetyLayer:
             # done when every correction is safe and the rounds have settled: a safe iterate of a curved
             # model need not be the nearest safe action yet (one linearisation overshoots it)
             if bool((worst_c.min(1).values > floor).all()) and moved <= self.settle:
+                settled = True
                 break
             live = torch.isfinite(worst_c)
             g = self._jacobian(torch.where(live, worst_c, 0.0), b)  # (K, C, A)
@@ -292,7 +294,10 @@ class SafetyLayer:
                 b = nxt
         with torch.no_grad():
             b = b.detach()
-            left = ~(self.planned(sub_raw, sub_norm, b, sub_layout, sub_vel)[0] > floor).all(1)
+            if settled:
+                left = torch.zeros(b.shape[0], dtype=torch.bool)
+            else:
+                left = ~(self.planned(sub_raw, sub_norm, b, sub_layout, sub_vel)[0] > floor).all(1)
             if bool(left.any()):  # no safe correction by linearisation: search the box
                 k = torch.nonzero(left).flatten()
                 b[k], left[k] = self._escape(

@@ -127,3 +127,42 @@ def test_layer_searches_the_box_where_linearisation_cannot_move() -> None:
     assert corrected.tolist() == [True] and not bool(still.any())
     assert float(reverse_only(raw, raw, out)[0, 0]) <= 0.48
     assert float(out[0, 0]) <= -0.7 + 1e-6
+
+
+def _one_set_at_a_time(
+    g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The enumeration written as a loop over the row sets (the solver batches the sets of one size)."""
+    import itertools
+
+    from s3formal.rl.qp import _equality_point
+
+    k, r, a = g.shape
+    norm = g.norm(dim=-1)
+    scale = torch.where(norm > 0, norm, torch.ones_like(norm))
+    gs, es = g / scale.unsqueeze(-1), e / scale
+    best = torch.zeros(k, a, dtype=torch.float64)
+    best_norm = torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64)
+    for size in range(1, min(a, r) + 1):
+        for rows in itertools.combinations(range(r), size):
+            d, valid = _equality_point(gs[:, list(rows)], es[:, list(rows)])
+            ok = valid & ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)
+            n = d.norm(dim=-1)
+            better = ok & (n < best_norm)
+            best = torch.where(better.unsqueeze(-1), d, best)
+            best_norm = torch.where(better, n, best_norm)
+    return best, torch.isfinite(best_norm)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), k=st.integers(1, 12), rows=st.integers(1, 5), dim=st.integers(1, 4))
+def test_the_batched_enumeration_is_the_loop_over_row_sets(seed: int, k: int, rows: int, dim: int) -> None:
+    """Bit for bit: the same candidates, the same first least norm (zero rows included)."""
+    gen = torch.Generator().manual_seed(seed)
+    g = torch.randn(k, rows, dim, generator=gen, dtype=torch.float64)
+    g = g * torch.rand(k, rows, 1, generator=gen, dtype=torch.float64)
+    g[torch.rand(k, rows, generator=gen) < 0.2] = 0.0
+    e = torch.randn(k, rows, generator=gen, dtype=torch.float64) * 0.5
+    d, found = _one_set_at_a_time(g, e)
+    res = min_norm_point(g, e)
+    assert torch.equal(res.found, found) and torch.equal(res.d, d)
