@@ -38,6 +38,7 @@ RL = (
         "tests/rl/test_system3.py",
         "tests/rl/test_lookahead.py",
         "tests/rl/test_motion.py",
+        "tests/rl/test_policy_actions.py",
     ),
     ("tests/rl/test_learning_fast.py",),
     ("tests/rl", "tests/experiments"),
@@ -540,6 +541,18 @@ MUTANTS: tuple[Mutant, ...] = (
         "proposal, logp = sample, d.log_prob(sample)",
         "proposal, logp = sample, d.log_prob(a)",
         LAYER,
+    ),
+    _m(
+        "layer/credit-a2c-on-executed",
+        "rl/a2c.py",
+        'obs, actions = buf.flat("obs")[idx], buf.policy_actions()[idx]',
+        'obs, actions = buf.flat("obs")[idx], buf.flat("actions")[idx]',
+    ),
+    _m(
+        "layer/credit-trpo-on-executed",
+        "rl/trpo.py",
+        'obs, actions, adv = buf.flat("obs")[idx], buf.policy_actions()[idx], advantages[idx]',
+        'obs, actions, adv = buf.flat("obs")[idx], buf.flat("actions")[idx], advantages[idx]',
     ),
     _m(
         "layer/intervention-cost-min",
