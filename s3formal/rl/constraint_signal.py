@@ -65,6 +65,7 @@ class ConstraintSignal:
         self.model = ForwardModel(int(obs_space.shape[0]), action_space, cfg.model_hidden)  # type: ignore[index]
         self.clock: Callable[[], float] = time.perf_counter  # times the constraint reward (injectable)
         self._warned_slow = False
+        self._timed = 0  # rollouts whose constraint reward was timed (the first pays one-time setup)
         # per rollout (prepare): the layouts, the model's inputs, L_model's targets and s + mu_D
         self._objects: dict[str, Any] = {}
         self._layout_batch = Batch(torch.zeros(0, 0), {}, {})
@@ -145,10 +146,13 @@ class ConstraintSignal:
         )
 
     def _warn_if_slow(self, seconds: float, n: int) -> None:
-        """Warn once when the rollout's constraint reward took more than ``slow_reward_warning`` seconds
-        (0: never), naming the spec, its constraints and the setting that turns the warning off."""
+        """Warn once when a rollout's constraint reward took more than ``slow_reward_warning`` seconds
+        (0: never), naming the spec, its constraints and the setting that turns the warning off. The first
+        rollout is not judged: it pays the one-time costs (building the distance solver's problems, and
+        compiling the evaluator where it compiles), which later rollouts do not."""
         limit = self.cfg.slow_reward_warning
-        if limit > 0 and seconds > limit and not self._warned_slow:
+        self._timed += 1
+        if limit > 0 and seconds > limit and not self._warned_slow and self._timed > 1:
             self._warned_slow = True
             spec = self.spec.spec
             names = ", ".join(c.name for c in spec.constraints)

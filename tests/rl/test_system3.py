@@ -148,12 +148,15 @@ class _SlowClock:
         return self.t
 
 
-@pytest.mark.parametrize("threshold,warned", [(2.0, 1), (10.0, 0), (0.0, 0)])
+@pytest.mark.parametrize(
+    "threshold,steps,warned", [(2.0, 200, 1), (10.0, 200, 0), (0.0, 200, 0), (2.0, 100, 0)]
+)
 def test_a_slow_constraint_reward_is_reported_once(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, threshold: float, warned: int
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, threshold: float, steps: int, warned: int
 ) -> None:
     """With a clock on which each reward takes 5 s: reported once above the ``slow_reward_warning``
-    threshold, naming the spec and its constraints; never below it, nor with the threshold 0 (off)."""
+    threshold, naming the spec and its constraints; never below it, nor with the threshold 0 (off), nor
+    for the first rollout alone (100 steps: one rollout of 2 x 50), which pays the one-time setup."""
     import warnings
 
     from s3formal.rl.constraint_signal import ConstraintSignal
@@ -167,7 +170,7 @@ def test_a_slow_constraint_reward_is_reported_once(
     monkeypatch.setattr(ConstraintSignal, "__init__", with_clock)
     with warnings.catch_warnings(record=True) as record:
         warnings.simplefilter("always")
-        train(tiny(CARTPOLE, "system3", tmp_path / "run", total_steps=200, slow_reward_warning=threshold))
+        train(tiny(CARTPOLE, "system3", tmp_path / "run", total_steps=steps, slow_reward_warning=threshold))
     msgs = [str(w.message) for w in record if "constraint reward of spec" in str(w.message)]
     assert len(msgs) == warned, msgs
     if msgs:
