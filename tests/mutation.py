@@ -341,20 +341,20 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "system3/adaptive-cost-inverted",
         "rl/system3.py",
-        "buf.train_costs = (1.0 - r_c) * buf.valid",
-        "buf.train_costs = r_c * buf.valid",
+        "cost, violated = 1.0 - r_c, ~sig.pred_holds",
+        "cost, violated = r_c, ~sig.pred_holds",
     ),
     _m(
         "system3/adaptive-cost-zeroed",
         "rl/system3.py",
-        "buf.train_costs = (1.0 - r_c) * buf.valid",
-        "buf.train_costs = 0.0 * buf.valid",
+        "cost, violated = 1.0 - r_c, ~sig.pred_holds",
+        "cost, violated = 0.0 * r_c, ~sig.pred_holds",
     ),
     _m(
         "system3/violation-rate-inverted",
         "rl/system3.py",
-        "float((~sig.pred_holds)[buf.valid",
-        "float((sig.pred_holds)[buf.valid",
+        "cost, violated = 1.0 - r_c, ~sig.pred_holds",
+        "cost, violated = 1.0 - r_c, sig.pred_holds",
     ),
     _m(
         "system3/adaptive-lambda-ignored",
@@ -418,7 +418,7 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "qp/no-feasibility-check",
         "rl/qp.py",
-        "ok = valid & ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)",
+        "ok = valid & ((d @ gs.transpose(1, 2)) >= es.unsqueeze(1) - tol).all(-1)  # (K, S)",
         "ok = valid",
         LAYER,
     ),
@@ -584,7 +584,7 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     _m(
         "layer/plan-first-step-only-held",
-        "rl/safety_layer.py",
+        "rl/lookahead.py",
         "act = actions if h == 0 or then is None else then",
         "act = actions",
         LAYER,

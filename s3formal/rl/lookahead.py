@@ -65,6 +65,7 @@ __all__ = [
     "ModelLookahead",
     "grid_models",
     "layout_rows",
+    "predict_horizon",
     "select_actions",
 ]
 
@@ -121,17 +122,35 @@ class ModelLookahead:
         layout: Mapping[str, Any],
         velocity: Mapping[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        states = []
-        for h in range(self.horizon):  # s_{h+1} = f(s_h, a): the candidate held for the whole horizon
-            raw = self.predict(raw, norm if h == 0 else self.normalise(raw), actions)
-            states.append(raw)
-        pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * M, D), one spec call over all of them
+        # s_{h+1} = f(s_h, a): the candidate held for the whole horizon; one spec call over all of them
+        pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon)
+        pred = pred.to(self.spec.dtype)
         moving = velocity if self.motion != "static" else None
         objects = take_layouts(*layout_rows(self.spec, layout, moving, env, self.horizon))
         margin = self.spec.margin(pred, objects).reshape(self.horizon, -1)  # (H, M)
         # acceptable: safe on every predicted state; score (used when nothing is acceptable): the mean
         # violation over the horizon, so that leaving a hazard sooner, or entering it later, ranks higher
         return margin.min(0).values > 0, margin.clamp(max=0.0).mean(0)
+
+
+def predict_horizon(
+    predict: Predict,
+    normalise: Callable[[torch.Tensor], torch.Tensor],
+    raw: torch.Tensor,
+    norm: torch.Tensor,
+    actions: torch.Tensor,
+    horizon: int,
+    then: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``(H * M, D)``, step-major (row ``h * M + m`` is ``s_{h+1}`` of row ``m``): the model's predictions
+    ``s_1 = f(s, a)``, ``s_{h+1} = f(s_h, a')`` with ``a' = then`` (None: ``a`` held), each prediction fed
+    back through ``normalise`` (the run's observation normaliser)."""
+    states = []
+    for h in range(horizon):
+        act = actions if h == 0 or then is None else then
+        raw = predict(raw, norm if h == 0 else normalise(raw), act)
+        states.append(raw)
+    return torch.cat(states, 0)
 
 
 def layout_rows(

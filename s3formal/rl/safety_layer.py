@@ -65,7 +65,7 @@ from torch.distributions import Distribution
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.eval.inputs import take_layouts
-from s3formal.rl.lookahead import FilterStats, Predict, layout_rows
+from s3formal.rl.lookahead import FilterStats, Predict, layout_rows, predict_horizon
 from s3formal.rl.qp import min_norm_point
 
 __all__ = ["PLANS", "SafetyLayer", "backup_actions"]
@@ -181,12 +181,8 @@ class SafetyLayer:
         ``then`` (``(N, A)``; None: the actions held), differentiable in both; the ``h``-th state against
         the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
         n = raw.shape[0]
-        states = []
-        for h in range(self.horizon):
-            act = actions if h == 0 or then is None else then
-            raw = self.predict(raw, norm if h == 0 else self.normalise(raw), act)
-            states.append(raw)
-        pred = torch.cat(states, 0).to(self.spec.dtype)  # (H * N, D), step-major
+        pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon, then)
+        pred = pred.to(self.spec.dtype)  # (H * N, D), step-major
         moving = velocity if self.motion != "static" else None
         objects = take_layouts(*layout_rows(self.spec, layout, moving, torch.arange(n), self.horizon))
         cols = self.spec.constraint_margins(pred, objects)  # (H * N, C)
