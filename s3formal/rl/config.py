@@ -167,6 +167,10 @@ class TrainConfig:
     # "project": what follows the checked action over the horizon: "hold" (the action held) or "backup"
     # (the best of the held action and constant backup actions: safety_layer.py); None: the layer's default
     lookahead_plan: str | None = None
+    # "project": what the calibrated margin measures: the model's "one-step" error in the spec's margin for
+    # every predicted step, or each step's own open-loop error along the executed actions ("horizon");
+    # None: "one-step"
+    lookahead_calibration: str | None = None
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
     # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
     intervention_cost: bool | None = None
@@ -343,6 +347,22 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         if out.lookahead == "off":
             raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
     _check_intervention_cost(out)
+    if out.lookahead_calibration is not None:
+        if out.lookahead_calibration not in ("one-step", "horizon"):
+            raise ConfigError(
+                "lookahead_calibration: must be 'one-step' or 'horizon', "
+                f"got {out.lookahead_calibration!r}"
+            )
+        if out.lookahead not in ("project", "auto"):
+            raise ConfigError(
+                "lookahead_calibration: acts on the safety layer only (lookahead = 'project' or 'auto'), "
+                f"not lookahead = {out.lookahead!r}"
+            )
+        if out.lookahead_margin is not None:
+            raise ConfigError(
+                "lookahead_calibration: the layer's margin is fixed by lookahead_margin, so nothing is "
+                "calibrated; unset one of them"
+            )
     if out.lookahead_plan is not None:
         if out.lookahead_plan not in ("hold", "backup"):
             raise ConfigError(f"lookahead_plan: must be 'hold' or 'backup', got {out.lookahead_plan!r}")
@@ -387,10 +407,11 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
-        return frozenset({"lookahead_margin", "lookahead_plan"})
+        return frozenset({"lookahead_margin", "lookahead_plan", "lookahead_calibration"})
     # "exact": the grid shield's
     inert = {
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "intervention_cost"
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
+        "lookahead_calibration", "intervention_cost",
     }
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
 

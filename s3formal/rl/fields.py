@@ -88,6 +88,10 @@ FIELD_HELP: dict[str, str] = {
         "safety layer: after the checked action, the action held (hold) or the best of it and constant "
         "backup actions (backup) (null: the layer's default)"
     ),
+    "lookahead_calibration": (
+        "safety layer: its margin from the model's one-step error (one-step) or each predicted step's "
+        "open-loop error (horizon) (null: one-step)"
+    ),
     "intervention_cost": (
         "system3 adaptive: the cost channel and multiplier also count the filter's interventions on the "
         "credited proposals (null: on where that holds)"

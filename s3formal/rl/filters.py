@@ -46,7 +46,8 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
     if isinstance(action_space, gym.spaces.Box):
         return "project"
     for name in (
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan"
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
+        "lookahead_calibration",
     ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
@@ -110,6 +111,7 @@ def make_filter(
                 layer.eps = layer.min_eps = float(cfg.lookahead_margin)
                 layer.calibrated = False
             layer.set_plan(cfg.lookahead_plan or DEFAULT_PLAN)
+            layer.depth_calibrated = cfg.lookahead_calibration == "horizon"
             selector = layer
         else:
             raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")

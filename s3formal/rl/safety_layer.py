@@ -124,6 +124,10 @@ class SafetyLayer:
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
         self.backups: torch.Tensor | None = None  # plan "hold": None; "backup": set_plan's actions (P, A)
+        # lookahead_calibration "horizon": the extra margin of each predicted step (H,), q_h - q_1 >= 0,
+        # from calibrate_depth; None ("one-step"): every step keeps the one-step margin
+        self.depth: torch.Tensor | None = None
+        self.depth_calibrated = False  # whether System III calls calibrate_depth after each rollout
 
     @property
     def plan(self) -> str:
@@ -168,6 +172,61 @@ class SafetyLayer:
             self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile)))
         return self.eps
 
+    def calibrate_depth(
+        self,
+        raw: torch.Tensor,
+        actions: torch.Tensor,
+        ends: torch.Tensor,
+        valid: torch.Tensor,
+        objects: Mapping[str, Any],
+        quantile: float,
+    ) -> torch.Tensor | None:
+        """The margin of each predicted step (``lookahead_calibration = "horizon"``) from the model's
+        open-loop record on a rollout: ``raw`` ``(T + 1, N, D)``, ``actions`` ``(T, N, A)``, ``ends`` and
+        ``valid`` ``(T, N)`` (an episode ended at step t; step t was a real transition), ``objects`` the
+        ``T * N`` flat layouts returned with each next state. For each depth ``h`` the model predicts
+        ``s_{t+h}`` from ``s_t`` along the executed actions, ``e_h = |rho(s^_{t+h}) - rho(s_{t+h})|`` on the
+        layout of ``s_{t+h}``, over the windows inside one episode, and ``q_h`` is its ``quantile``. Sets
+        :attr:`depth` to ``max(q_h - q_1, 0)`` (``q_1``, the one-step quantile, stays in :attr:`eps`, set by
+        :meth:`calibrate`) and returns it; a depth without a window keeps the deepest measured one's."""
+        t_len, n = actions.shape[:2]
+        steps = min(self.horizon, t_len)
+        qs: list[float] = []
+        with torch.no_grad():
+            x = raw[:t_len].reshape(t_len * n, -1)
+            ok = valid.reshape(-1).clone()
+            alive = torch.ones_like(ok)
+            flat_actions = actions.reshape(t_len * n, *actions.shape[2:])
+            flat_ends, flat_valid = ends.reshape(-1), valid.reshape(-1)
+            for h in range(steps):
+                # window (t, i) at depth h + 1: steps t .. t + h, all real and none ending before the last
+                rows = t_len - h
+                src = torch.arange(rows * n)  # windows that still fit: t < T - h
+                shifted = src + h * n  # the flat index of step t + h
+                if h == 0:
+                    x = self.predict(x, self.normalise(x), flat_actions)
+                else:
+                    x = x[:rows * n]
+                    ok, alive = ok[:rows * n], alive[:rows * n]
+                    alive = alive & ~flat_ends[shifted - n]
+                    ok = ok & alive & flat_valid[shifted]
+                    x = self.predict(x, self.normalise(x), flat_actions[shifted])
+                real = raw[h + 1 : h + 1 + rows].reshape(rows * n, -1)
+                lay = take_layouts(objects, shifted)
+                rho = self.spec.margin(x.to(self.spec.dtype), lay)
+                err = (rho - self.spec.margin(real.to(self.spec.dtype), lay)).abs()
+                err = err[ok & torch.isfinite(err)]
+                if err.numel():
+                    qs.append(float(torch.quantile(err.double(), float(quantile))))
+                elif qs:
+                    qs.append(qs[-1])
+        if not qs:
+            return self.depth
+        qs += [qs[-1]] * (self.horizon - len(qs))
+        q = torch.tensor(qs, dtype=torch.float64)
+        self.depth = (q - q[0]).clamp(min=0.0)
+        return self.depth
+
     def constraint_margins(
         self,
         raw: torch.Tensor,
@@ -185,8 +244,10 @@ class SafetyLayer:
         pred = pred.to(self.spec.dtype)  # (H * N, D), step-major
         moving = velocity if self.motion != "static" else None
         objects = take_layouts(*layout_rows(self.spec, layout, moving, torch.arange(n), self.horizon))
-        cols = self.spec.constraint_margins(pred, objects)  # (H * N, C)
-        return cols.reshape(self.horizon, n, -1).transpose(0, 1)
+        cols = self.spec.constraint_margins(pred, objects).reshape(self.horizon, n, -1)  # (H, N, C)
+        if self.depth is not None:  # the h-th prediction keeps the model's h-step error, not its 1-step one
+            cols = cols - self.depth.to(cols.dtype).reshape(-1, 1, 1)
+        return cols.transpose(0, 1)
 
     def margins(
         self,

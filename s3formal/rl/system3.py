@@ -95,6 +95,7 @@ class System3(Algorithm):
         self.add_param_group(self.signal.param_group())
         self.violation_rate: float | None = None  # of the last rollout's predictions (adaptive objective)
         self.layer_margin: float | None = None  # the safety layer's calibrated margin (None: not yet)
+        self.layer_depth: torch.Tensor | None = None  # its extra margin per predicted step ("horizon")
         self.term_scale = 1.0  # the constraint term's share: lambda / (1 + lambda), adaptive objective
         # running count, mean and M2 of the cost advantages over the run (float64): cost_scale
         self.cost_adv_stats = torch.zeros(3, dtype=torch.float64)
@@ -140,6 +141,14 @@ class System3(Algorithm):
             q = self.cfg.satisfaction_target
             self.layer_margin = calibrate(sig.pred, real, objects, buf.valid, q)
             stats["lookahead/margin"] = self.layer_margin
+            if getattr(self.filter, "depth_calibrated", False):  # lookahead_calibration = "horizon"
+                ends = buf.terminated | buf.truncated
+                depth = self.filter.calibrate_depth(  # type: ignore[union-attr]
+                    buf.raw_obs, buf.actions, ends, buf.valid, objects, q
+                )
+                if depth is not None:
+                    self.layer_depth = depth.clone()
+                    stats["lookahead/margin_deepest"] = self.layer_margin + float(depth[-1])
         return {**stats, **sig.stats}
 
     def interventions(self, buf: RolloutBuffer) -> torch.Tensor | None:
@@ -167,6 +176,8 @@ class System3(Algorithm):
         super().set_filter(selector)
         if self.layer_margin is not None and hasattr(selector, "calibrate"):
             selector.eps = self.layer_margin  # type: ignore[union-attr]
+        if self.layer_depth is not None and getattr(selector, "depth_calibrated", False):
+            selector.depth = self.layer_depth.clone()  # type: ignore[union-attr]
 
     # -- the update (steps 3 and 4) -------------------------------------------------------------------
     def update(self, buf: RolloutBuffer, mean_episode_cost: float | None) -> dict[str, float]:
@@ -214,6 +225,8 @@ class System3(Algorithm):
         out = {**super().state_dict(), "model": self.model.state_dict()}
         if self.layer_margin is not None:
             out["layer_margin"] = self.layer_margin
+        if self.layer_depth is not None:
+            out["layer_depth"] = self.layer_depth.clone()
         if self.adaptive:
             out["multiplier"] = self.multiplier.state_dict()
             out["term_scale"] = self.term_scale
@@ -227,6 +240,8 @@ class System3(Algorithm):
         self.model.load_state_dict(state.get("model", legacy))
         margin = state.get("layer_margin")  # absent: no layer, or a run from before its calibration
         self.layer_margin = None if margin is None else float(margin)
+        depth = state.get("layer_depth")  # absent: one-step calibration, or a run from before it
+        self.layer_depth = None if depth is None else depth.clone()
         self.set_filter(self.filter)
         if self.adaptive:
             self.multiplier.load_state_dict(state["multiplier"])

@@ -1,0 +1,129 @@
+"""The safety layer's margin per predicted step (``lookahead_calibration = "horizon"``): the model's
+open-loop error at each depth, measured on a rollout inside its episodes, and kept by the check."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from s3formal import CompiledSpec, load_spec
+from s3formal.errors import ConfigError
+from s3formal.rl.config import TrainConfig, inert_fields, resolve
+from s3formal.rl.safety_layer import SafetyLayer
+
+ROOT = Path(__file__).resolve().parents[2]
+POINT1D = str(ROOT / "specs" / "point1d.s3")
+SPEC = CompiledSpec(load_spec(POINT1D))  # x <= 0.6: margin 0.6 - x
+BOX = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+BIAS = 0.01
+
+
+def point1d(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    v = 0.8 * raw[:, 1] + 0.2 * torch.clamp(a[:, 0], -1, 1)
+    return torch.stack([raw[:, 0] + 0.1 * v, v], -1)
+
+
+def biased(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+    """Point1D's dynamics with the position pushed on by BIAS each step: its h-step error is h * BIAS."""
+    out = point1d(raw, norm, a)
+    return torch.stack([out[:, 0] + BIAS, out[:, 1]], -1)
+
+
+def _rollout(t: int = 20, n: int = 3, end_at: int | None = None) -> tuple[torch.Tensor, ...]:
+    """Real Point1D transitions from random states and actions; with ``end_at`` every env's episode ends
+    at that step and the next state is a reset far away (x = -5)."""
+    gen = torch.Generator().manual_seed(0)
+    raw = torch.zeros(t + 1, n, 2)
+    raw[0, :, 0] = torch.rand(n, generator=gen) * 0.4 - 0.4
+    actions = torch.rand(t, n, 1, generator=gen) * 2 - 1
+    ends = torch.zeros(t, n, dtype=torch.bool)
+    for k in range(t):
+        raw[k + 1] = point1d(raw[k], raw[k], actions[k])
+        if end_at is not None and k == end_at:
+            ends[k] = True
+            raw[k + 1] = torch.tensor([-5.0, 0.0])  # the next episode's first state
+    return raw, actions, ends, torch.ones(t, n, dtype=torch.bool)
+
+
+def test_depth_is_the_growth_of_the_models_open_loop_error() -> None:
+    layer = SafetyLayer(SPEC, biased, BOX, horizon=4)
+    raw, actions, ends, valid = _rollout()
+    depth = layer.calibrate_depth(raw, actions, ends, valid, {}, 0.97)
+    assert depth is not None and torch.equal(depth, layer.depth)
+    assert depth.tolist() == pytest.approx([0.0, BIAS, 2 * BIAS, 3 * BIAS], abs=1e-5)
+
+
+def test_windows_across_an_episode_end_are_not_measured() -> None:
+    """The reset after the end is 5 m from anything the model predicts: counted, it would set the depth."""
+    layer = SafetyLayer(SPEC, biased, BOX, horizon=4)
+    raw, actions, ends, valid = _rollout(end_at=9)
+    valid[10] = False  # the autoreset step after the end: not a real transition
+    depth = layer.calibrate_depth(raw, actions, ends, valid, {}, 1.0)
+    assert depth is not None
+    assert depth.tolist() == pytest.approx([0.0, BIAS, 2 * BIAS, 3 * BIAS], abs=1e-5)
+
+
+def test_the_check_keeps_each_steps_margin() -> None:
+    """With the depth ``[0, d, 2d, 3d]`` an action passes only where each predicted step's margin exceeds
+    its own floor: a push that the one-step margin passes is corrected."""
+    raw = torch.tensor([[0.5, 0.3]])
+    push = torch.tensor([[-0.2]])  # a light brake: x stops near 0.538
+    plain = SafetyLayer(SPEC, point1d, BOX, horizon=4)
+    rho = plain.margins(raw, raw, push, {})[0]
+    assert float(rho.min()) > 0  # the plain check passes it
+    deep = SafetyLayer(SPEC, point1d, BOX, horizon=4)
+    gap = float(rho[1:].min()) + 0.005  # deeper than the margins of steps 2 to 4
+    deep.depth = torch.tensor([0.0, gap, gap, gap], dtype=torch.float64)
+    _, corrected_plain, _ = plain.correct(raw, raw, push, {})
+    out, corrected_deep, still = deep.correct(raw, raw, push, {})
+    assert corrected_plain.tolist() == [False] and corrected_deep.tolist() == [True]
+    assert not bool(still[0])
+    assert bool((plain.margins(raw, raw, out, {})[0, 1:] >= gap).all())
+
+
+def test_the_setting_acts_on_the_layer_and_is_restored_on_resume(tmp_path: Path) -> None:
+    from s3formal.rl.filters import make_filter
+    from s3formal.rl.normalize import RunningNorm
+    from s3formal.rl.train import attach_filter, build_algorithm
+
+    base = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3", "out": str(tmp_path)}
+    env = gym.make("s3formal/Point1D-v0")
+    cfg = resolve(TrainConfig(**base, lookahead_calibration="horizon"))  # type: ignore[arg-type]
+    layer = make_filter(cfg, SPEC, [env], env.action_space, predict=point1d)
+    assert isinstance(layer, SafetyLayer) and layer.depth_calibrated
+    plain = make_filter(resolve(TrainConfig(**base)), SPEC, [env], env.action_space, predict=point1d)  # type: ignore[arg-type]
+    assert isinstance(plain, SafetyLayer) and not plain.depth_calibrated
+    for bad, message in (({"lookahead": "off"}, "acts on the safety layer only"),
+                         ({"lookahead_margin": 0.01}, "the layer's margin is fixed"),
+                         ({"lookahead_calibration": "deep"}, "must be 'one-step' or 'horizon'")):
+        with pytest.raises(ConfigError, match=f"^lookahead_calibration: {message}"):
+            resolve(TrainConfig(**{**base, "lookahead_calibration": "horizon", **bad}))  # type: ignore[arg-type]
+    assert "lookahead_calibration" in inert_fields(TrainConfig(lookahead="model"))
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
+    attach_filter(algo, [env], RunningNorm(2, enabled=False))
+    algo.layer_depth = torch.tensor([0.0, 0.1, 0.2, 0.3], dtype=torch.float64)  # type: ignore[attr-defined]
+    again = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
+    attach_filter(again, [env], RunningNorm(2, enabled=False))
+    again.load_state_dict(algo.state_dict())
+    assert torch.equal(again.filter.depth, algo.layer_depth)  # type: ignore[union-attr,attr-defined]
+
+
+def test_system3_calibrates_the_depth_after_each_rollout(tmp_path: Path) -> None:
+    import json
+
+    from s3formal.rl.train import train
+
+    out = tmp_path / "run"
+    res = train(TrainConfig(env_id="s3formal/Point1D-v0", spec=POINT1D, method="system3", out=str(out),
+                            num_envs=2, num_steps=32, total_steps=128, checkpoint_every=1,
+                            lookahead_calibration="horizon"))
+    rows = [json.loads(line) for line in (out / "updates.jsonl").read_text().splitlines()]
+    assert all(r["lookahead/margin_deepest"] >= r["lookahead/margin"] for r in rows)
+    depth = res.algorithm.filter.depth  # type: ignore[union-attr]
+    assert depth is not None and depth.shape == (4,) and float(depth[0]) == 0.0
+    state = torch.load(out / "checkpoint.pt", weights_only=True)
+    assert torch.equal(state["algorithm"]["layer_depth"], depth)
