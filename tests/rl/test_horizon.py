@@ -198,19 +198,20 @@ def test_evaluation_with_a_sampling_filter_is_reproducible(tmp_path: Path) -> No
 
 def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
     """What a sweep's staleness check ignores: every look-ahead setting without a filter, the candidate
-    count with the layer, the layer's margin and plan with the candidate filters, and the model's settings
-    (and the intervention cost) with the grid's exact shield (whose credit acts)."""
+    count with the layer, the layer's margin, plan and calibration with the candidate filters, and the
+    model's settings (and the intervention cost) with the grid's exact shield (whose credit acts)."""
     from s3formal.rl.config import inert_fields
 
     def inert(mode: str) -> set[str]:
         return set(inert_fields(TrainConfig(lookahead=mode)))
 
     model_settings = {
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "intervention_cost"
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
+        "lookahead_calibration", "intervention_cost",
     }
     assert inert("off") == model_settings | {"lookahead_samples", "lookahead_credit"}
     assert inert("project") == inert("auto") == {"lookahead_samples"}
-    assert inert("model") == {"lookahead_margin", "lookahead_plan"}
+    assert inert("model") == {"lookahead_margin", "lookahead_plan", "lookahead_calibration"}
     assert inert("exact") == model_settings
 
 
