@@ -56,6 +56,7 @@ LAYER = (
         "tests/rl/test_motion.py",
         "tests/rl/test_intervention_cost.py",
         "tests/rl/test_layer_plan.py",
+        "tests/rl/test_layer_depth.py",
     ),
     *RL,
 )
@@ -553,6 +554,34 @@ MUTANTS: tuple[Mutant, ...] = (
         "rl/trpo.py",
         'obs, actions, adv = buf.flat("obs")[idx], buf.policy_actions()[idx], advantages[idx]',
         'obs, actions, adv = buf.flat("obs")[idx], buf.flat("actions")[idx], advantages[idx]',
+    ),
+    _m(
+        "layer/depth-added",
+        "rl/safety_layer.py",
+        "cols = cols - self.depth.to(cols.dtype).reshape(-1, 1, 1)",
+        "cols = cols + self.depth.to(cols.dtype).reshape(-1, 1, 1)",
+        LAYER,
+    ),
+    _m(
+        "layer/depth-across-episode-ends",
+        "rl/safety_layer.py",
+        "alive = alive & ~flat_ends[shifted - n]",
+        "alive = alive",
+        LAYER,
+    ),
+    _m(
+        "layer/depth-absolute",
+        "rl/safety_layer.py",
+        "self.depth = (q - q[0]).clamp(min=0.0)",
+        "self.depth = q.clamp(min=0.0)",
+        LAYER,
+    ),
+    _m(
+        "layer/depth-not-restored",
+        "rl/system3.py",
+        "selector.depth = self.layer_depth.clone()",
+        "selector.depth = None",
+        LAYER,
     ),
     _m(
         "layer/intervention-cost-min",
