@@ -565,8 +565,8 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "layer/depth-across-episode-ends",
         "rl/safety_layer.py",
-        "alive = alive & ~flat_ends[shifted - n]",
-        "alive = alive",
+        "x, ok = x[: rows * n], ok[: rows * n] & flat_valid[shifted]",
+        "x, ok = x[: rows * n], ok[: rows * n]",
         LAYER,
     ),
     _m(

@@ -176,17 +176,17 @@ class SafetyLayer:
         self,
         raw: torch.Tensor,
         actions: torch.Tensor,
-        ends: torch.Tensor,
         valid: torch.Tensor,
         objects: Mapping[str, Any],
         quantile: float,
     ) -> torch.Tensor | None:
         """The margin of each predicted step (``lookahead_calibration = "horizon"``) from the model's
-        open-loop record on a rollout: ``raw`` ``(T + 1, N, D)``, ``actions`` ``(T, N, A)``, ``ends`` and
-        ``valid`` ``(T, N)`` (an episode ended at step t; step t was a real transition), ``objects`` the
-        ``T * N`` flat layouts returned with each next state. For each depth ``h`` the model predicts
-        ``s_{t+h}`` from ``s_t`` along the executed actions, ``e_h = |rho(s^_{t+h}) - rho(s_{t+h})|`` on the
-        layout of ``s_{t+h}``, over the windows inside one episode, and ``q_h`` is its ``quantile``. Sets
+        open-loop record on a rollout: ``raw`` ``(T + 1, N, D)``, ``actions`` ``(T, N, A)``, ``valid``
+        ``(T, N)`` (step t was a real transition), ``objects`` the ``T * N`` flat layouts returned with each
+        next state. For each depth ``h`` the model predicts ``s_{t+h}`` from ``s_t`` along the executed
+        actions, ``e_h = |rho(s^_{t+h}) - rho(s_{t+h})|`` on the layout of ``s_{t+h}``, over the windows of
+        real transitions only, and ``q_h`` is its ``quantile``. A window never spans two episodes: the
+        step after an episode's end is the autoreset step, which is not valid (buffer.py). Sets
         :attr:`depth` to ``max(q_h - q_1, 0)`` (``q_1``, the one-step quantile, stays in :attr:`eps`, set by
         :meth:`calibrate`) and returns it; a depth without a window keeps the deepest measured one's."""
         t_len, n = actions.shape[:2]
@@ -194,22 +194,17 @@ class SafetyLayer:
         qs: list[float] = []
         with torch.no_grad():
             x = raw[:t_len].reshape(t_len * n, -1)
-            ok = valid.reshape(-1).clone()
-            alive = torch.ones_like(ok)
+            flat_valid = valid.reshape(-1)
+            ok = flat_valid.clone()
             flat_actions = actions.reshape(t_len * n, *actions.shape[2:])
-            flat_ends, flat_valid = ends.reshape(-1), valid.reshape(-1)
             for h in range(steps):
-                # window (t, i) at depth h + 1: steps t .. t + h, all real and none ending before the last
+                # window (t, i) at depth h + 1: steps t .. t + h, all real transitions
                 rows = t_len - h
-                src = torch.arange(rows * n)  # windows that still fit: t < T - h
-                shifted = src + h * n  # the flat index of step t + h
+                shifted = torch.arange(rows * n) + h * n  # windows that still fit (t < T - h): step t + h
                 if h == 0:
                     x = self.predict(x, self.normalise(x), flat_actions)
                 else:
-                    x = x[:rows * n]
-                    ok, alive = ok[:rows * n], alive[:rows * n]
-                    alive = alive & ~flat_ends[shifted - n]
-                    ok = ok & alive & flat_valid[shifted]
+                    x, ok = x[: rows * n], ok[: rows * n] & flat_valid[shifted]
                     x = self.predict(x, self.normalise(x), flat_actions[shifted])
                 real = raw[h + 1 : h + 1 + rows].reshape(rows * n, -1)
                 lay = take_layouts(objects, shifted)

@@ -142,9 +142,8 @@ class System3(Algorithm):
             self.layer_margin = calibrate(sig.pred, real, objects, buf.valid, q)
             stats["lookahead/margin"] = self.layer_margin
             if getattr(self.filter, "depth_calibrated", False):  # lookahead_calibration = "horizon"
-                ends = buf.terminated | buf.truncated
                 depth = self.filter.calibrate_depth(  # type: ignore[union-attr]
-                    buf.raw_obs, buf.actions, ends, buf.valid, objects, q
+                    buf.raw_obs, buf.actions, buf.valid, objects, q
                 )
                 if depth is not None:
                     self.layer_depth = depth.clone()

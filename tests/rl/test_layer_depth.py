@@ -34,35 +34,36 @@ def biased(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tens
 
 
 def _rollout(t: int = 20, n: int = 3, end_at: int | None = None) -> tuple[torch.Tensor, ...]:
-    """Real Point1D transitions from random states and actions; with ``end_at`` every env's episode ends
-    at that step and the next state is a reset far away (x = -5)."""
+    """Real Point1D transitions from random states and actions, in gymnasium's next-step autoreset
+    convention: with ``end_at`` every env's episode ends at that step (its next state is the real last
+    one), the following step is the autoreset step (not valid) and returns a reset far away (x = -5)."""
     gen = torch.Generator().manual_seed(0)
     raw = torch.zeros(t + 1, n, 2)
     raw[0, :, 0] = torch.rand(n, generator=gen) * 0.4 - 0.4
     actions = torch.rand(t, n, 1, generator=gen) * 2 - 1
-    ends = torch.zeros(t, n, dtype=torch.bool)
+    valid = torch.ones(t, n, dtype=torch.bool)
     for k in range(t):
         raw[k + 1] = point1d(raw[k], raw[k], actions[k])
-        if end_at is not None and k == end_at:
-            ends[k] = True
+        if end_at is not None and k == end_at + 1:
+            valid[k] = False
             raw[k + 1] = torch.tensor([-5.0, 0.0])  # the next episode's first state
-    return raw, actions, ends, torch.ones(t, n, dtype=torch.bool)
+    return raw, actions, valid
 
 
 def test_depth_is_the_growth_of_the_models_open_loop_error() -> None:
     layer = SafetyLayer(SPEC, biased, BOX, horizon=4)
-    raw, actions, ends, valid = _rollout()
-    depth = layer.calibrate_depth(raw, actions, ends, valid, {}, 0.97)
+    raw, actions, valid = _rollout()
+    depth = layer.calibrate_depth(raw, actions, valid, {}, 0.97)
     assert depth is not None and torch.equal(depth, layer.depth)
     assert depth.tolist() == pytest.approx([0.0, BIAS, 2 * BIAS, 3 * BIAS], abs=1e-5)
 
 
 def test_windows_across_an_episode_end_are_not_measured() -> None:
-    """The reset after the end is 5 m from anything the model predicts: counted, it would set the depth."""
+    """The reset after the end is 5 m from anything the model predicts: counted at any depth, it would
+    set that depth (the quantile 1 is the largest error)."""
     layer = SafetyLayer(SPEC, biased, BOX, horizon=4)
-    raw, actions, ends, valid = _rollout(end_at=9)
-    valid[10] = False  # the autoreset step after the end: not a real transition
-    depth = layer.calibrate_depth(raw, actions, ends, valid, {}, 1.0)
+    raw, actions, valid = _rollout(end_at=9)
+    depth = layer.calibrate_depth(raw, actions, valid, {}, 1.0)
     assert depth is not None
     assert depth.tolist() == pytest.approx([0.0, BIAS, 2 * BIAS, 3 * BIAS], abs=1e-5)
 
