@@ -40,6 +40,11 @@ predicted margin exceeds ``q`` (0 before the first rollout), and corrections tar
 the model's record, safe in reality on that share of the steps. (Uncalibrated, the PointGoal1 agent rode
 the rim of the spec's 1 cm margin, where the model's error is of millimetres: docs/RESULTS.md.)
 
+Two options (docs/ALGORITHMS.md), both off by default: ``lookahead_plan = "backup"`` checks the action
+followed by the best of itself held and constant backup actions (:func:`backup_actions`) instead of the
+action held (:meth:`planned`), and ``lookahead_calibration = "horizon"`` gives each predicted step its own
+margin, the model's open-loop error at that depth (:meth:`calibrate_depth`).
+
 What the update learns from (``lookahead_credit``). By default (``"proposal"``) the rollout keeps the
 policy's own sample ``a`` with ``log pi_old(a | s)`` beside the executed ``a'`` (``RolloutBuffer.proposals``):
 the layer acts as part of the env, PPO's ratio ``pi_theta(a|s) / pi_old(a|s)`` is exactly on-policy
