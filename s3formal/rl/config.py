@@ -218,9 +218,6 @@ class TrainConfig:
         # before lookahead_credit, every filter's update took the executed action's log-probability
         if d.get("lookahead") not in (None, "off", "auto") and "lookahead_credit" not in d:
             d["lookahead_credit"] = "executed"
-        # before lookahead_plan, the layer held the checked action over the horizon
-        if d.get("lookahead") in ("project", "auto") and "lookahead_plan" not in d:
-            d["lookahead_plan"] = "hold"
         # before intervention_cost, the cost channel counted the predicted states' violations only
         if d.get("lookahead") in ("project", "auto") and "intervention_cost" not in d:
             d["intervention_cost"] = False

@@ -76,7 +76,9 @@ def dynamics_horizon(env: Any) -> int:
 # where a filter changed the action, the log-probability the update takes (lookahead_credit unset): the
 # layer's proposal (the layer then acts as part of the env), the candidate filters' executed action
 DEFAULT_CREDIT = {"project": "proposal", "model": "executed", "exact": "executed"}
-# what follows the action the layer checks over its horizon (lookahead_plan unset; safety_layer.py)
+# what follows the action the layer checks over its horizon (lookahead_plan unset; safety_layer.py). Runs
+# recorded before the setting held the action, which is this default: a change of it must make
+# TrainConfig.from_record give those records "hold" (where a layer ran: not for "auto" on Discrete actions)
 DEFAULT_PLAN = "hold"
 
 

@@ -130,6 +130,11 @@ def test_runs_recorded_before_the_setting_ran_without_it() -> None:
     assert TrainConfig.from_record(old).intervention_cost is False
     assert TrainConfig.from_record({**old, "lookahead": "off"}).intervention_cost is None
     assert TrainConfig.from_record({**old, "intervention_cost": None}).intervention_cost is None
+    # an "auto" run recorded on Discrete actions ran no layer, and still resolves to no filter
+    from s3formal.rl.filters import effective_lookahead
+
+    bandit = TrainConfig.from_record({**old, "env_id": "s3formal/CostlyBandit-v0"})
+    assert effective_lookahead(bandit, gym.spaces.Discrete(2)) == "off"
     assert "intervention_cost" in inert_fields(TrainConfig(lookahead="off"))
     assert "intervention_cost" not in inert_fields(TrainConfig(lookahead="auto"))
 

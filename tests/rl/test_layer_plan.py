@@ -99,5 +99,7 @@ def test_the_plan_setting_acts_on_the_layer_only(tmp_path: Path) -> None:
         with pytest.raises(ConfigError, match=f"^lookahead_plan: {message}"):
             resolve(TrainConfig(**{**base, "lookahead_plan": "backup", **bad}))  # type: ignore[arg-type]
     assert "lookahead_plan" in inert_fields(TrainConfig(lookahead="model"))
-    old = {"env_id": "s3formal/PointGoal1-v0", "method": "system3", "lookahead": "auto"}
-    assert TrainConfig.from_record(old).lookahead_plan == "hold"  # recorded before the setting
+    # recorded before the setting: the layer held the action, which the unset default still does, and an
+    # "auto" run on Discrete actions (which ran no layer) resumes without a plan it would refuse
+    old = {"env_id": "s3formal/CostlyBandit-v0", "method": "system3", "lookahead": "auto"}
+    assert TrainConfig.from_record(old).lookahead_plan is None and DEFAULT_PLAN == "hold"
