@@ -194,15 +194,21 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     """The configuration fields in which a trial's recorded ``config.json`` differs from ``job``'s resolved
     configuration (empty for a trial not yet started, and for ``kind = "values"``). A field the record
     lacks (added to TrainConfig since) counts only when it is now set away from its default; a field that
-    does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count."""
+    does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count. The record
+    is read in today's fields (``TrainConfig.from_record``): a layer trial from before ``intervention_cost``
+    reads ``false``, which today's unset default (on) is not."""
     run_dir = RunDir(job["dir"])
     if job.get("kind") != "train" or not run_dir.config_json.is_file():
         return []
-    try:
-        recorded = run_dir.meta()["config"]
-    except (ValueError, KeyError, TypeError):
-        return ["config.json (unreadable)"]
     from s3formal.rl.config import TrainConfig, inert_fields, resolve
+
+    try:
+        raw = run_dir.meta()["config"]
+        # in today's fields: a run recorded before a setting reads what it ran (from_record), so that a
+        # setting whose unset default changed what it does (intervention_cost) makes the trial stale
+        recorded = {**TrainConfig.from_record(raw).to_dict(), "out": raw.get("out")}
+    except (ValueError, KeyError, TypeError, AttributeError, ConfigError):
+        return ["config.json (unreadable)"]
 
     cfg = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]}))
     now = cfg.to_dict()

@@ -91,6 +91,25 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
 
 
+def test_a_layer_trial_from_before_the_intervention_cost_is_stale(tmp_path: Path) -> None:
+    """The record is read in today's fields: a layer trial recorded before ``intervention_cost`` ran
+    without it, which today's unset default (on) is not; a PPO trial, where it does not act, is not stale."""
+    import json
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.config import TrainConfig, resolve
+
+    for method, expect in (("system3", ["intervention_cost"]), ("ppo", [])):
+        run = tmp_path / method
+        run.mkdir()
+        config = {"env_id": "s3formal/Point1D-v0", "spec": "specs/point1d.s3", "method": method,
+                  "total_steps": 64, "seed": 0}
+        recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
+        del recorded["intervention_cost"]
+        (run / "config.json").write_text(json.dumps({"config": recorded}))
+        assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
+
+
 def _children(pid: int) -> list[int]:
     """The processes whose parent is ``pid`` (Linux /proc)."""
     out = []
