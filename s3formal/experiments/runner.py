@@ -212,19 +212,13 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
 
     cfg = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]}))
     now = cfg.to_dict()
-    # a field added to TrainConfig after the trial ran is not a change while it keeps its default, and a
-    # field that does not act in this configuration is none either
-    default, inert = TrainConfig().to_dict(), inert_fields(cfg)
+    # a field added to TrainConfig after the trial ran reads its default (from_record), so it is a change
+    # only when set away from it; a field that does not act in this configuration is none either
+    inert = inert_fields(cfg)
     for rec in (now, recorded):  # the same folder, named relative to the working directory or not
         if isinstance(rec.get("out"), str):
             rec["out"] = os.path.abspath(rec["out"])
-    return sorted(
-        k
-        for k in now.keys() | recorded.keys()
-        if now.get(k) != recorded.get(k)
-        and k not in inert
-        and not (k not in recorded and now.get(k) == default.get(k))
-    )
+    return sorted(k for k in now.keys() | recorded.keys() if now.get(k) != recorded.get(k) and k not in inert)
 
 
 def _refuse_or_clear_stale(jobs: list[dict[str, Any]], rerun_changed: bool) -> None:
