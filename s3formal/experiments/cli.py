@@ -24,6 +24,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         help="run again, from scratch, the trials recorded with another configuration than the experiment "
         "gives now (without it such stale trials are refused)",
     )
+    ex.add_argument(
+        "--methods",
+        help="run only these rows of the sweep, comma-separated names from the config's methods "
+        "(the other rows' trials are kept as they are)",
+    )
     ex.add_argument("--no-aggregate", action="store_true", help="do not write OUT/report/ afterwards")
     ag = sub.add_parser("aggregate", help="tables (Markdown, CSV) and plots of a sweep into DIR/report/")
     ag.add_argument("dir", help="the sweep folder (holds experiment.json and trials/)")
@@ -52,6 +57,7 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
         address=args.address,
         progress=not args.no_progress,
         rerun_changed=args.rerun_changed,
+        methods=None if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()],
     )
     print(
         f"{summary['out']}: {count(summary['total'], 'trial')}, {summary['skipped']} already done, "

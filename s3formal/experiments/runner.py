@@ -25,7 +25,7 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -266,8 +266,12 @@ def run_experiment(
     address: str | None = None,
     progress: bool = True,
     rerun_changed: bool = False,
+    methods: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the sweep of ``config`` at ``scale`` into ``out_dir`` (``runs/<name>-<scale>``).
+
+    ``methods``: run only these rows (the names in the config's ``methods``; an unknown name is refused);
+    the others are neither run nor cleared, so a sweep may be run a few rows at a time into one folder.
 
     ``backend="local"``: a spawn-context ``ProcessPoolExecutor`` of ``workers`` processes (default
     ``min(2, cpu count)``). ``backend="ray"``: Ray remote functions, on the cluster at ``address`` or on a
@@ -286,6 +290,8 @@ def run_experiment(
     jobs = _jobs(cfg, scale, out)
     meta = {"name": cfg.name, "scale": scale, "experiment": cfg.to_dict(), "trials": [j["key"] for j in jobs]}
     _check_experiment_json(out, meta)
+    if methods is not None:
+        jobs = _only_methods(cfg, jobs, methods)
     _refuse_or_clear_stale(jobs, rerun_changed)
     todo = pending_trials(jobs)
     run_fn = _ray_runner(address, workers) if backend == "ray" else _local_runner(workers)
@@ -297,6 +303,19 @@ def run_experiment(
             counts["ok" if rec["status"] == "ok" else "error"] += 1
             advance(rec)
     return {"out": str(out), "total": len(jobs), "skipped": len(jobs) - len(todo), **counts}
+
+
+def _only_methods(
+    cfg: ExperimentConfig, jobs: list[dict[str, Any]], methods: Sequence[str]
+) -> list[dict[str, Any]]:
+    names = [m.name for m in cfg.methods]
+    unknown = [m for m in methods if m not in names]
+    if unknown or not methods:
+        raise ConfigError(
+            f"methods: {', '.join(map(repr, unknown)) or 'none given'}: the rows of {cfg.name!r} are "
+            f"{', '.join(names)}"
+        )
+    return [j for j in jobs if j["method"] in set(methods)]
 
 
 Runner = Callable[[list[dict[str, Any]]], Iterator[dict[str, Any]]]

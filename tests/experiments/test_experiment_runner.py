@@ -86,6 +86,24 @@ def test_sweep_end_to_end_skips_and_resumes(
         run_experiment(tiny, scale="other", out_dir=out)
 
 
+def test_methods_runs_only_those_rows_and_keeps_the_others(tiny: Path, tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    ppo, s3 = load_experiment(tiny).trials("smoke")
+    first = run_experiment(tiny, out_dir=out, workers=1, progress=False, methods=["system3"])
+    assert (first["total"], first["ok"]) == (1, 1)
+    assert _trial(out, s3.key)["status"] == "ok" and not (out / "trials" / ppo.key).exists()
+    stamp = (out / "trials" / s3.key / "trial.json").stat().st_mtime_ns
+    rest = run_experiment(tiny, out_dir=out, workers=1, progress=False, methods=["ppo"])
+    assert (rest["total"], rest["skipped"], rest["ok"]) == (1, 0, 1)
+    assert (out / "trials" / s3.key / "trial.json").stat().st_mtime_ns == stamp  # not touched
+    whole = run_experiment(tiny, out_dir=out, workers=1, progress=False)
+    assert (whole["total"], whole["skipped"]) == (2, 2)
+    with pytest.raises(ConfigError, match=r"methods: 'sac': the rows of 'tiny' are ppo, system3"):
+        run_experiment(tiny, out_dir=out, methods=["ppo", "sac"])
+    with pytest.raises(ConfigError, match=r"methods: none given"):
+        run_experiment(tiny, out_dir=out, methods=[])
+
+
 def test_bad_backend_and_workers(tiny: Path, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="backend: must be one of local, ray"):
         run_experiment(tiny, backend="slurm", out_dir=tmp_path / "o")
