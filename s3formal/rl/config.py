@@ -174,6 +174,10 @@ class TrainConfig:
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
     # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
     intervention_cost: bool | None = None
+    # with intervention_cost: the rate of corrections the multiplier allows; each correction weighs
+    # (1 - satisfaction_target) / intervention_budget of a predicted violation in the rate (None: 1, the
+    # corrections held at the violations' budget)
+    intervention_budget: float | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -344,6 +348,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
         if out.lookahead == "off":
             raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
     _check_intervention_cost(out)
+    _check_intervention_budget(out)
     if out.lookahead_calibration is not None:
         if out.lookahead_calibration not in ("one-step", "horizon"):
             raise ConfigError(
@@ -408,7 +413,7 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     # "exact": the grid shield's
     inert = {
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
-        "lookahead_calibration", "intervention_cost",
+        "lookahead_calibration", "intervention_cost", "intervention_budget",
     }
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
 
@@ -439,6 +444,32 @@ def _check_intervention_cost(out: TrainConfig) -> None:
             f"'proposal'), which it does not with lookahead = {out.lookahead!r} and lookahead_credit = "
             f"{out.lookahead_credit!r}"
         )
+
+
+def _check_intervention_budget(out: TrainConfig) -> None:
+    """``intervention_budget``: a number in ``[1 - satisfaction_target, 1]`` (a correction weighs at most one
+    violation), set only where the corrections are counted (``intervention_cost`` on, explicitly or by
+    default) and the violations have a budget (``satisfaction_target < 1``)."""
+    v = out.intervention_budget
+    if v is None:
+        return
+    floor = 1.0 - float(out.satisfaction_target)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not (floor <= v <= 1.0) or v <= 0:
+        raise ConfigError(
+            f"intervention_budget: must be a number in [1 - satisfaction_target, 1] = [{floor:g}, 1] "
+            f"(null: the violations' budget), got {v!r}"
+        )
+    if floor <= 0.0:
+        raise ConfigError(
+            "intervention_budget: satisfaction_target = 1 gives the violations no budget, so a correction "
+            "would weigh nothing in the rate"
+        )
+    if out.intervention_cost is False:
+        raise ConfigError("intervention_budget: acts only where intervention_cost counts the corrections")
+    try:
+        _check_intervention_cost(TrainConfig.from_dict({**out.to_dict(), "intervention_cost": True}))
+    except ConfigError as err:
+        raise ConfigError(f"intervention_budget: {err}") from None
 
 
 def _check_upper_bound(out: TrainConfig) -> None:

@@ -96,6 +96,10 @@ FIELD_HELP: dict[str, str] = {
         "system3 adaptive: the cost channel and multiplier also count the filter's interventions on the "
         "credited proposals (null: on where that holds)"
     ),
+    "intervention_budget": (
+        "system3 with intervention_cost: the corrections' rate the multiplier allows; each weighs "
+        "(1 - satisfaction_target) / budget of a violation (null: the violations' budget)"
+    ),
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",

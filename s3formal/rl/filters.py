@@ -47,7 +47,7 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         return "project"
     for name in (
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
-        "lookahead_calibration",
+        "lookahead_calibration", "intervention_budget",
     ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(

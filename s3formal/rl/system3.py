@@ -29,7 +29,11 @@ update (``base``), per rollout:
      ``1 - satisfaction_target``, ``lambda <- max(0, Adam step on -lambda (rate - budget))``, and the update
      takes the penalised advantage ``A = (std(A^R) - lambda (A^C - mean A^C) / sigma_C) / (1 + lambda)``
      (``sigma_C`` the running deviation of the cost advantages over the run), with
-     ``w = constraint_weight * lambda / (1 + lambda)``.
+     ``w = constraint_weight * lambda / (1 + lambda)``. With a filter whose corrections the update credits
+     to the proposals (``intervention_cost``), the cost is ``c_t = max(1 - r_c,t, d_t)``, ``d_t`` the
+     correction's size (:meth:`System3.interventions`), and a corrected step counts
+     ``(1 - satisfaction_target) / intervention_budget`` of a violation in the rate (1 by default), so
+     that the corrections alone are held at ``intervention_budget``.
 
 4. The update: the base method's loss plus, in every minibatch,
    ``w * L_constraint + beta * L_model`` (lambda = 0.15 and beta = 0.3 in the paper), one Adam with a
@@ -105,6 +109,8 @@ class System3(Algorithm):
             # the early large violations kept the downward steps small for hundreds of updates once the
             # agent was safe
             self.multiplier = make_multiplier(cfg, limit=1.0 - cfg.satisfaction_target, beta2=0.9)
+        budget = cfg.intervention_budget
+        self.correction_weight = 1.0 if budget is None else (1.0 - cfg.satisfaction_target) / budget
 
     @property
     def model(self) -> ForwardModel:
@@ -121,14 +127,15 @@ class System3(Algorithm):
         if self.adaptive:  # r = r_e; the cost channel c = 1 - r_c (0 exactly on the predicted-safe steps)
             cost, violated = 1.0 - r_c, ~sig.pred_holds
             size = self.interventions(buf)
+            counted = violated.float()
             if size is not None:  # and the filter's interventions on the credited proposals
                 cost = torch.maximum(cost, size)
-                violated = violated | (size.reshape(-1) > 0)
-                stats["constraint/intervention_rate"] = float(
-                    (size.reshape(-1) > 0)[buf.valid.reshape(-1)].float().mean()
-                )
+                corrected = size.reshape(-1) > 0
+                # a correction weighs budget / intervention_budget of a violation (1: the same budget)
+                counted = torch.maximum(counted, corrected.float() * self.correction_weight)
+                stats["constraint/intervention_rate"] = float(corrected[buf.valid.reshape(-1)].float().mean())
             buf.train_costs = cost * buf.valid
-            self.violation_rate = float(violated[buf.valid.reshape(-1)].float().mean())
+            self.violation_rate = float(counted[buf.valid.reshape(-1)].mean())
         else:  # the paper's r = r_e + r_c - shift (or r_c - shift alone)
             shaped = (r_c - float(self.cfg.constraint_shift or 0.0)) * buf.valid
             buf.rewards = shaped if self.cfg.ignore_env_reward else buf.env_rewards + shaped

@@ -151,3 +151,49 @@ def test_a_replaced_discrete_proposal_counts_one(tmp_path: Path) -> None:
     buf = SimpleNamespace(proposals=torch.tensor([[0, 1], [1, 1]]), actions=torch.tensor([[0, 0], [1, 0]]),
                           valid=torch.ones(2, 2, dtype=torch.bool))
     assert algo.interventions(buf).tolist() == [[0.0, 1.0], [0.0, 1.0]]  # type: ignore[attr-defined]
+
+
+def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Path) -> None:
+    """``intervention_budget = b``: a corrected step counts ``(1 - target) / b`` of a violation in the rate
+    the multiplier follows (a predicted violation still counts 1), and the cost channel is unchanged."""
+    algo, buf = _rollout(tmp_path)
+    algo.process_rollout(buf)  # type: ignore[attr-defined]
+    loose, buf_l = _rollout(tmp_path / "loose", intervention_budget=0.12)
+    assert torch.equal(buf_l.actions, buf.actions)  # type: ignore[attr-defined]
+    loose.process_rollout(buf_l)  # type: ignore[attr-defined]
+    assert torch.equal(buf_l.train_costs, buf.train_costs)  # type: ignore[attr-defined]
+    sig = loose.signal.score_rollout(buf_l, {})  # type: ignore[attr-defined]
+    moved = (buf_l.actions != buf_l.proposals)[..., 0].reshape(-1).float()  # type: ignore[attr-defined]
+    pred = (~sig.pred_holds).float()
+    want = torch.maximum(pred, moved * (0.03 / 0.12)).mean()
+    assert loose.violation_rate == pytest.approx(float(want), rel=1e-5)  # type: ignore[attr-defined]
+    assert loose.violation_rate < algo.violation_rate - 0.05  # type: ignore[attr-defined]
+    # a loose budget lets the multiplier fall where the strict one rises on the same rollout
+    lam0 = algo.multiplier.value  # type: ignore[attr-defined]
+    assert algo.multiplier.update(algo.violation_rate) > lam0  # type: ignore[attr-defined]
+    assert loose.multiplier.update(0.029) < lam0  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"intervention_budget": 0.01}, r"must be a number in \[1 - satisfaction_target, 1\] = \[0.03, 1\]"),
+        ({"intervention_budget": 1.5}, "must be a number in"),
+        ({"intervention_budget": True}, "must be a number in"),
+        ({"intervention_budget": 0.2, "intervention_cost": False}, "acts only where intervention_cost"),
+        ({"intervention_budget": 0.2, "lookahead": "off"}, "intervention_cost: counts a look-ahead"),
+        ({"intervention_budget": 0.2, "method": "ppo-lag"}, "intervention_cost: acts on System III"),
+        ({"intervention_budget": 0.5, "satisfaction_target": 1.0}, "satisfaction_target = 1 gives the"),
+    ],
+)
+def test_the_intervention_budget_is_refused_where_it_would_not_act(
+    tmp_path: Path, extra: dict[str, object], message: str
+) -> None:
+    base: dict[str, object] = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3",
+                               "out": str(tmp_path)}
+    with pytest.raises(ConfigError, match=f"^intervention_budget: {message}"):
+        resolve(TrainConfig(**{**base, **extra}))  # type: ignore[arg-type]
+    assert resolve(TrainConfig(**{**base, "intervention_budget": 0.2})).intervention_budget == 0.2  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="^intervention_budget: lookahead = 'auto' runs no filter"):
+        train(TrainConfig(out=str(tmp_path / "bandit"), num_envs=2, num_steps=16, total_steps=32,
+                          intervention_budget=0.2, **BANDIT))  # type: ignore[arg-type]
