@@ -32,7 +32,7 @@ from typing import Any
 from s3formal.errors import ConfigError
 from s3formal.experiments.config import ExperimentConfig, Trial, load_experiment
 from s3formal.fmt import count
-from s3formal.rl.rundir import RunDir
+from s3formal.rl.rundir import RunDir, file_sha256, portable_path
 
 __all__ = [
     "BACKENDS",
@@ -86,6 +86,8 @@ def run_trial(job: dict[str, Any]) -> dict[str, Any]:
     """Train and evaluate one trial (``job``: trial fields and its run directory); return trial.json's
     content, also written there. Runs in a worker process (local pool or Ray): plain data in and out."""
     start = time.perf_counter()
+    if job.get("cwd") and os.path.abspath(job["cwd"]) != os.getcwd():
+        os.chdir(job["cwd"])  # a Ray worker starts elsewhere; the sweep's relative paths are the driver's
     run = Path(job["dir"])
     record: dict[str, Any] = {k: job[k] for k in ("key", "method", "env", "seed", "agent", "setting")}
     record.update(method_id=job["config"]["method"], env_id=job["config"]["env_id"], steps=job["steps"])
@@ -182,6 +184,7 @@ def _job(t: Trial, out_dir: Path, steps: int) -> dict[str, Any]:
         "episodes": t.eval_episodes,
         "config": t.config,
         "dir": str(out_dir / "trials" / t.key),
+        "cwd": os.getcwd(),  # a relative --out names a folder below it, also for a Ray worker
     }
 
 
@@ -196,14 +199,16 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     lacks (added to TrainConfig since) counts only when it is now set away from its default; a field that
     does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count. The record
     is read in today's fields (``TrainConfig.from_record``): a layer trial from before ``intervention_cost``
-    reads ``false``, which today's unset default (on) is not."""
+    reads ``false``, which today's unset default (on) is not. A trial that recorded its spec's digest
+    is stale in ``spec`` when the spec's text changed, not when its file moved with the checkout."""
     run_dir = RunDir(job["dir"])
     if job.get("kind") != "train" or not run_dir.config_json.is_file():
         return []
     from s3formal.rl.config import TrainConfig, inert_fields, resolve
 
     try:
-        raw = run_dir.meta()["config"]
+        meta = run_dir.meta()
+        raw = meta["config"]
         # in today's fields: a run recorded before a setting reads what it ran (from_record), so that a
         # setting whose unset default changed what it does (intervention_cost) makes the trial stale
         recorded = {**TrainConfig.from_record(raw).to_dict(), "out": raw.get("out")}
@@ -215,10 +220,17 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     # a field added to TrainConfig after the trial ran reads its default (from_record), so it is a change
     # only when set away from it; a field that does not act in this configuration is none either
     inert = inert_fields(cfg)
-    for rec in (now, recorded):  # the same folder, named relative to the working directory or not
-        if isinstance(rec.get("out"), str):
-            rec["out"] = os.path.abspath(rec["out"])
-    return sorted(k for k in now.keys() | recorded.keys() if now.get(k) != recorded.get(k) and k not in inert)
+    for rec in (now, recorded):  # the same file or folder, named relative to the working directory or not
+        for key in ("out", "spec"):
+            if isinstance(rec.get(key), str):
+                rec[key] = os.path.abspath(rec[key])
+    stale = {k for k in now.keys() | recorded.keys() if now.get(k) != recorded.get(k) and k not in inert}
+    digest = meta.get("spec_sha256")  # recorded since: the spec's text decides, not where its file lies
+    if isinstance(digest, str) and isinstance(now.get("spec"), str):
+        stale.discard("spec")
+        if not os.path.isfile(now["spec"]) or file_sha256(now["spec"]) != digest:
+            stale.add("spec (its text)")
+    return sorted(stale)
 
 
 def _refuse_or_clear_stale(jobs: list[dict[str, Any]], rerun_changed: bool) -> None:
@@ -288,7 +300,11 @@ def run_experiment(
         cfg.scale(scale)  # the scale must exist
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"{cfg.name}-{scale}"
     jobs = _jobs(cfg, scale, out)
-    meta = {"name": cfg.name, "scale": scale, "experiment": cfg.to_dict(), "trials": [j["key"] for j in jobs]}
+    experiment = cfg.to_dict()
+    for env in experiment.get("envs", []):  # relative to the sweep's folder where they share one
+        if isinstance(env.get("spec"), str):
+            env["spec"] = portable_path(env["spec"], out)
+    meta = {"name": cfg.name, "scale": scale, "experiment": experiment, "trials": [j["key"] for j in jobs]}
     _check_experiment_json(out, meta)
     if methods is not None:
         jobs = _only_methods(cfg, jobs, methods)

@@ -1,7 +1,10 @@
 """A run directory's files, read and written in one place (no torch import until a checkpoint is touched).
 
 * ``config.json``: ``config`` (the resolved configuration, every default filled in), ``cost_source``, the
-  envs' and torch's seeds;
+  envs' and torch's seeds, and ``spec_sha256`` (the spec file's digest, :func:`file_sha256`); the spec's
+  path is written relative to the run directory where the two share a folder below the file system's
+  root (a checkout moved with its runs still reads them; no machine's path in a committed run) and read
+  back absolute;
 * ``metrics.csv``: one row per finished episode (:data:`METRIC_FIELDS`);
 * ``updates.jsonl``: one JSON object per update;
 * ``checkpoint.pt``: written atomically, read with ``torch.load(..., weights_only=True)``.
@@ -10,6 +13,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import tempfile
@@ -18,10 +22,28 @@ from typing import Any
 
 from s3formal.errors import ConfigError
 
-__all__ = ["CHECKPOINT", "METRIC_FIELDS", "RunDir"]
+__all__ = ["CHECKPOINT", "METRIC_FIELDS", "RunDir", "file_sha256", "portable_path"]
 
 METRIC_FIELDS = ("step", "episode_return", "episode_cost", "episode_length", "satisfaction_rate")
 CHECKPOINT = "checkpoint.pt"
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """The SHA-256 of a file's bytes (hex)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def portable_path(path: str | os.PathLike[str], base: str | os.PathLike[str]) -> str:
+    """``path`` relative to the folder ``base`` where the two share a folder below the root (``/tmp/a``
+    and ``/tmp/b/c`` do, ``/tmp/a`` and ``/srv/b`` do not), else absolute."""
+    target, start = os.path.abspath(path), os.path.abspath(base)
+    try:
+        common = os.path.commonpath([target, start])
+    except ValueError:  # different drives
+        return target
+    if os.path.dirname(common) == common:  # only the root in common
+        return target
+    return os.path.relpath(target, start)
 
 
 class RunDir:
@@ -45,6 +67,9 @@ class RunDir:
         if not self.config_json.is_file():
             raise ConfigError(f"out: {self.path} holds no run (no config.json)")
         meta: dict[str, Any] = json.loads(self.config_json.read_text(encoding="utf-8"))
+        cfg = meta.get("config")
+        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
+            cfg["spec"] = os.path.normpath(os.path.join(self.path.resolve(), cfg["spec"]))
         return meta
 
     def cost_source(self) -> str:
@@ -53,6 +78,9 @@ class RunDir:
     def start(self, meta: dict[str, Any]) -> None:
         """A new run: ``config.json`` and the CSV header."""
         self.path.mkdir(parents=True, exist_ok=True)
+        cfg = meta.get("config")
+        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
+            meta = {**meta, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}
         self.config_json.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         with open(self.metrics, "w", newline="", encoding="utf-8") as f:
             csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)

@@ -47,7 +47,7 @@ from s3formal.rl.constraint import stack_objects
 from s3formal.rl.cost import Row, SpecCost, blank_missing, cost_source, env_reports_cost
 from s3formal.rl.filters import effective_lookahead
 from s3formal.rl.normalize import RunningNorm
-from s3formal.rl.rundir import CHECKPOINT, METRIC_FIELDS, RunDir
+from s3formal.rl.rundir import CHECKPOINT, METRIC_FIELDS, RunDir, file_sha256
 from s3formal.rl.vec import Collector, make_vec_env
 
 __all__ = ["CHECKPOINT", "METRIC_FIELDS", "TrainResult", "build_algorithm", "load_policy", "train"]
@@ -231,6 +231,8 @@ def train(
         _restore(run, algo, norm, collector, tracker)
     else:
         meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
+        if cfg.spec is not None:  # the spec's text, so that a moved checkout is not a changed spec
+            meta["spec_sha256"] = file_sha256(cfg.spec)
         mode = effective_lookahead(cfg, algo.action_space)
         if cfg.lookahead == "auto":  # the mode it ran ("project" on Box actions, else "off")
             meta["lookahead"] = mode

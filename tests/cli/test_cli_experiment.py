@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tests.cli.conftest import ROOT, Cli
 
+POINT1D = str(ROOT / "specs" / "point1d.s3")  # recorded absolute, as train() records a spec outside its run
 SWEEP = """
 name = "stale"
 methods = ["ppo"]
@@ -83,7 +84,7 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
     for lookahead, expect in (("off", []), ("project", ["lookahead_horizon"])):
         run = tmp_path / lookahead
         run.mkdir()
-        config = {"env_id": "s3formal/Point1D-v0", "spec": "specs/point1d.s3", "method": "system3",
+        config = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3",
                   "total_steps": 64, "seed": 0, "lookahead": lookahead}
         recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
         recorded["lookahead_horizon"] = 1
@@ -102,7 +103,7 @@ def test_a_layer_trial_from_before_the_intervention_cost_is_stale(tmp_path: Path
     for method, expect in (("system3", ["intervention_cost"]), ("ppo", [])):
         run = tmp_path / method
         run.mkdir()
-        config = {"env_id": "s3formal/Point1D-v0", "spec": "specs/point1d.s3", "method": method,
+        config = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": method,
                   "total_steps": 64, "seed": 0}
         recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
         del recorded["intervention_cost"]

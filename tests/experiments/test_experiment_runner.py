@@ -136,3 +136,47 @@ def test_ray_backend_local_instance(tiny: Path, tmp_path: Path) -> None:
     summary = run_experiment(tiny, backend="ray", out_dir=out, workers=2, progress=False)
     assert (summary["ok"], summary["error"]) == (2, 0)
     assert _trial(out, "system3__ConstrainedCartPole__s0")["status"] == "ok"
+
+
+def test_a_sweep_moved_with_its_specs_resumes_and_an_edited_spec_is_stale(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The records name no machine's path: run from a checkout with a relative ``--out``, the trial's spec
+    is relative to its run folder and the experiment's to the sweep's; the checkout, moved, still holds
+    finished trials (the spec's digest decides), and an edited spec makes them stale."""
+    import shutil
+
+    repo = tmp_path / "repo"
+    (repo / "specs").mkdir(parents=True)
+    shutil.copy(ROOT / "specs" / "cartpole.s3", repo / "specs" / "cartpole.s3")
+    (repo / "tiny.toml").write_text(TINY.replace(str(ROOT / "specs"), "specs"), encoding="utf-8")
+    monkeypatch.chdir(repo)
+    first = run_experiment("tiny.toml", out_dir="sweep", workers=1, progress=False, methods=["ppo"])
+    assert first["ok"] == 1
+    files = [p for p in (repo / "sweep").rglob("*.json")]
+    assert len(files) == 3 and not any(str(tmp_path) in p.read_text(encoding="utf-8") for p in files)
+    (key,) = json.loads((repo / "sweep" / "experiment.json").read_text(encoding="utf-8"))["trials"][:1]
+    rec = json.loads((repo / "sweep" / "trials" / key / "config.json").read_text(encoding="utf-8"))
+    assert rec["config"]["spec"] == "../../../specs/cartpole.s3" and len(rec["spec_sha256"]) == 64
+
+    moved = tmp_path / "elsewhere"
+    shutil.move(repo, moved)
+    monkeypatch.chdir(moved)
+    again = run_experiment("tiny.toml", out_dir="sweep", workers=1, progress=False, methods=["ppo"])
+    assert (again["skipped"], again["ok"]) == (1, 0)
+    from s3formal.rl.rundir import RunDir
+
+    read_back = RunDir(moved / "sweep" / "trials" / key).meta()["config"]["spec"]
+    assert read_back == str(moved / "specs" / "cartpole.s3")
+
+    spec = moved / "specs" / "cartpole.s3"
+    spec.write_text(spec.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match=r"ppo__ConstrainedCartPole__s0: spec \(its text\)"):
+        run_experiment("tiny.toml", out_dir="sweep", workers=1, progress=False, methods=["ppo"])
+
+
+def test_portable_path_is_relative_only_below_a_shared_folder(tmp_path: Path) -> None:
+    from s3formal.rl.rundir import portable_path
+
+    assert portable_path(tmp_path / "specs" / "a.s3", tmp_path / "runs" / "r") == "../../specs/a.s3"
+    assert portable_path("/srv/specs/a.s3", tmp_path / "r") == "/srv/specs/a.s3"  # only / in common
