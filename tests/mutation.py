@@ -593,9 +593,30 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "layer/intervention-not-in-rate",
         "rl/system3.py",
-        "violated = violated | (size.reshape(-1) > 0)",
-        "violated = violated",
+        "counted = torch.maximum(counted, corrected.float() * self.correction_weight)",
+        "counted = counted",
         LAYER,
+    ),
+    _m(
+        "layer/intervention-budget-inverted",
+        "rl/system3.py",
+        "(1.0 - cfg.satisfaction_target) / budget",
+        "budget / (1.0 - cfg.satisfaction_target)",
+        LAYER,
+    ),
+    _m(
+        "experiments/spec-digest-ignored",
+        "experiments/runner.py",
+        'if not os.path.isfile(now["spec"]) or file_sha256(now["spec"]) != digest:',
+        'if not os.path.isfile(now["spec"]):',
+        (("tests/experiments/test_experiment_runner.py", "tests/cli/test_cli_experiment.py"),),
+    ),
+    _m(
+        "experiments/spec-absolute-in-records",
+        "rl/rundir.py",
+        'meta = {**meta, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}',
+        "pass",
+        (("tests/experiments/test_experiment_runner.py",), ("tests/rl", "tests/cli")),
     ),
     _m(
         "layer/intervention-unclipped",

@@ -18,6 +18,7 @@ stale trials' files and runs them again from scratch. Every ``trial.json`` is wr
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -199,8 +200,10 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     lacks (added to TrainConfig since) counts only when it is now set away from its default; a field that
     does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count. The record
     is read in today's fields (``TrainConfig.from_record``): a layer trial from before ``intervention_cost``
-    reads ``false``, which today's unset default (on) is not. A trial that recorded its spec's digest
-    is stale in ``spec`` when the spec's text changed, not when its file moved with the checkout."""
+    reads ``false``, which today's unset default (on) is not, unless ``lookahead = "auto"`` ran no filter
+    (``Discrete`` actions, recorded in config.json), where no look-ahead setting acts. A trial that
+    recorded its spec's digest is stale in ``spec`` when the spec's text changed, not when its file moved
+    with the checkout."""
     run_dir = RunDir(job["dir"])
     if job.get("kind") != "train" or not run_dir.config_json.is_file():
         return []
@@ -220,6 +223,8 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     # a field added to TrainConfig after the trial ran reads its default (from_record), so it is a change
     # only when set away from it; a field that does not act in this configuration is none either
     inert = inert_fields(cfg)
+    if cfg.lookahead == "auto" and meta.get("lookahead") == "off":  # auto ran no filter (Discrete actions)
+        inert = inert_fields(dataclasses.replace(cfg, lookahead="off"))
     for rec in (now, recorded):  # the same file or folder, named relative to the working directory or not
         for key in ("out", "spec"):
             if isinstance(rec.get(key), str):

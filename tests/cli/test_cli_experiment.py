@@ -110,6 +110,19 @@ def test_a_layer_trial_from_before_the_intervention_cost_is_stale(tmp_path: Path
         (run / "config.json").write_text(json.dumps({"config": recorded}))
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
 
+    # lookahead = "auto" on Discrete actions ran no layer (config.json says so): nothing to count, not stale
+    run = tmp_path / "bandit"
+    run.mkdir()
+    config = {"env_id": "s3formal/CostlyBandit-v0", "spec": str(ROOT / "specs" / "bandit.s3"),
+              "method": "system3", "total_steps": 64, "seed": 0}
+    recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
+    del recorded["intervention_cost"]
+    job = {"kind": "train", "dir": str(run), "config": config}
+    (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "off"}))
+    assert stale_fields(job) == []
+    (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "project"}))
+    assert stale_fields(job) == ["intervention_cost"]
+
 
 def _children(pid: int) -> list[int]:
     """The processes whose parent is ``pid`` (Linux /proc)."""
