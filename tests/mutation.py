@@ -599,9 +599,9 @@ MUTANTS: tuple[Mutant, ...] = (
     ),
     _m(
         "layer/intervention-budget-inverted",
-        "rl/system3.py",
-        "(1.0 - cfg.satisfaction_target) / budget",
-        "budget / (1.0 - cfg.satisfaction_target)",
+        "rl/config.py",
+        "return floor / max(float(budget), floor)",
+        "return max(float(budget), floor) / floor",
         LAYER,
     ),
     _m(

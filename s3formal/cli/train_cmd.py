@@ -87,7 +87,8 @@ def run_train(args: argparse.Namespace) -> int:
         run_dir = RunDir(args.out)
         if not run_dir.config_json.is_file():
             raise ConfigError(f"out: {args.out} holds no run to resume (no config.json)")
-        saved = TrainConfig.from_record(run_dir.meta()["config"]).to_dict()
+        meta = run_dir.meta()
+        saved = TrainConfig.from_record(meta["config"], ran=meta.get("lookahead")).to_dict()
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:
         cfg = TrainConfig.from_dict({**given, "out": args.out})

@@ -17,10 +17,12 @@ from s3formal.fmt import did_you_mean
 __all__ = [
     "ALIASES",
     "COSTS",
+    "DEFAULT_INTERVENTION_BUDGET",
     "LAGRANGIAN",
     "METHODS",
     "METHOD_DEFAULTS",
     "TrainConfig",
+    "correction_weight",
     "inert_fields",
     "resolve",
 ]
@@ -32,6 +34,9 @@ LAGRANGIAN = ("ppo-lag", "trpo-lag")  # the methods that train on the cost
 # state violates it, or the graded 1 - exp(-dist / constraint_scale)), or auto: the env's when it reports
 # one, else the spec's 1 per violating step.
 COSTS = ("auto", "env", "spec", "spec-graded")
+# System III's corrections' budget where intervention_budget is unset (the fourth recommended
+# configuration, docs/RESULTS.md): the layer may correct a tenth of the steps
+DEFAULT_INTERVENTION_BUDGET = 0.1
 
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
@@ -175,8 +180,8 @@ class TrainConfig:
     # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
     intervention_cost: bool | None = None
     # with intervention_cost: the rate of corrections the multiplier allows; each correction weighs
-    # (1 - satisfaction_target) / intervention_budget of a predicted violation in the rate (None: 1, the
-    # corrections held at the violations' budget)
+    # (1 - satisfaction_target) / intervention_budget of a predicted violation in the rate (None:
+    # DEFAULT_INTERVENTION_BUDGET, or the violations' budget where that is larger; see correction_weight)
     intervention_budget: float | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
@@ -211,11 +216,12 @@ class TrainConfig:
         return cls(**d)
 
     @classmethod
-    def from_record(cls, d: dict[str, Any]) -> TrainConfig:
+    def from_record(cls, d: dict[str, Any], ran: str | None = None) -> TrainConfig:
         """The configuration a run recorded (``config.json``, a checkpoint), in today's fields: runs from
         before ``lookahead_horizon`` defaulted to the env's horizon hold its old default 1, which acted only
         with a model look-ahead; elsewhere it is dropped (it would now be refused as a setting that does
-        not act)."""
+        not act). ``ran``: the look-ahead mode the run recorded it ran (config.json's ``lookahead``, written
+        for ``"auto"``; ``"off"`` on ``Discrete`` actions), where a migration depends on it."""
         d = dict(d)
         if d.get("lookahead") not in ("model", "project") and d.get("lookahead_horizon") == 1:
             d["lookahead_horizon"] = None
@@ -225,6 +231,10 @@ class TrainConfig:
         # before intervention_cost, the cost channel counted the predicted states' violations only
         if d.get("lookahead") in ("project", "auto") and "intervention_cost" not in d:
             d["intervention_cost"] = False
+        # before intervention_budget, a counted correction weighed one violation: the violations' budget
+        target = d.get("satisfaction_target", cls.satisfaction_target)
+        if "intervention_budget" not in d and _counted_corrections(d, ran) and target < 1.0:
+            d["intervention_budget"] = 1.0 - target
         return cls.from_dict(d)
 
     @property
@@ -235,6 +245,31 @@ class TrainConfig:
     @property
     def num_updates(self) -> int:
         return max(1, self.total_steps // self.batch_size)
+
+
+def _counted_corrections(d: dict[str, Any], ran: str | None) -> bool:
+    """Whether a recorded (resolved) configuration counted the safety layer's corrections: System III's
+    adaptive objective with the layer crediting the proposals and ``intervention_cost`` not off."""
+    return (
+        d.get("method") == "system3"
+        and d.get("constraint_objective") == "adaptive"
+        and d.get("lookahead") in ("project", "auto")
+        and ran != "off"
+        and d.get("lookahead_credit") in (None, "proposal")
+        and d.get("intervention_cost") is not False
+    )
+
+
+def correction_weight(cfg: TrainConfig) -> float:
+    """What one counted correction weighs in System III's violation rate: ``(1 - satisfaction_target) /
+    intervention_budget``, the budget ``DEFAULT_INTERVENTION_BUDGET`` when unset (or the violations' own
+    budget where that is larger, so that a correction weighs at most one violation); 1 with
+    ``satisfaction_target = 1``, where the violations have no budget to share."""
+    floor = 1.0 - float(cfg.satisfaction_target)
+    if floor <= 0.0:
+        return 1.0
+    budget = cfg.intervention_budget if cfg.intervention_budget is not None else DEFAULT_INTERVENTION_BUDGET
+    return floor / max(float(budget), floor)
 
 
 def _positive_int(cfg: TrainConfig, name: str, minimum: int = 1) -> None:
@@ -454,10 +489,10 @@ def _check_intervention_budget(out: TrainConfig) -> None:
     if v is None:
         return
     floor = 1.0 - float(out.satisfaction_target)
-    if isinstance(v, bool) or not isinstance(v, int | float) or not (floor <= v <= 1.0) or v <= 0:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not (floor - 1e-12 <= v <= 1.0) or v <= 0:
         raise ConfigError(
             f"intervention_budget: must be a number in [1 - satisfaction_target, 1] = [{floor:g}, 1] "
-            f"(null: the violations' budget), got {v!r}"
+            f"(null: {DEFAULT_INTERVENTION_BUDGET:g}), got {v!r}"
         )
     if floor <= 0.0:
         raise ConfigError(

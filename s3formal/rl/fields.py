@@ -98,7 +98,7 @@ FIELD_HELP: dict[str, str] = {
     ),
     "intervention_budget": (
         "system3 with intervention_cost: the corrections' rate the multiplier allows; each weighs "
-        "(1 - satisfaction_target) / budget of a violation (null: the violations' budget)"
+        "(1 - satisfaction_target) / budget of a violation (null: 0.1, or 1 - satisfaction_target if larger)"
     ),
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",

@@ -32,8 +32,8 @@ update (``base``), per rollout:
      ``w = constraint_weight * lambda / (1 + lambda)``. With a filter whose corrections the update credits
      to the proposals (``intervention_cost``), the cost is ``c_t = max(1 - r_c,t, d_t)``, ``d_t`` the
      correction's size (:meth:`System3.interventions`), and a corrected step counts
-     ``(1 - satisfaction_target) / intervention_budget`` of a violation in the rate (1 by default), so
-     that the corrections alone are held at ``intervention_budget``.
+     ``(1 - satisfaction_target) / intervention_budget`` of a violation in the rate (the budget 0.1 by
+     default), so that the corrections alone are held at ``intervention_budget``.
 
 4. The update: the base method's loss plus, in every minibatch,
    ``w * L_constraint + beta * L_model`` (lambda = 0.15 and beta = 0.3 in the paper), one Adam with a
@@ -78,7 +78,7 @@ from s3formal.rl.base import (
     standardised_advantages,
 )
 from s3formal.rl.buffer import RolloutBuffer
-from s3formal.rl.config import TrainConfig
+from s3formal.rl.config import TrainConfig, correction_weight
 from s3formal.rl.constraint import stack_objects
 from s3formal.rl.constraint_signal import ConstraintSignal, SignalLoss
 from s3formal.rl.model import ForwardModel, merge_moments
@@ -109,8 +109,7 @@ class System3(Algorithm):
             # the early large violations kept the downward steps small for hundreds of updates once the
             # agent was safe
             self.multiplier = make_multiplier(cfg, limit=1.0 - cfg.satisfaction_target, beta2=0.9)
-        budget = cfg.intervention_budget
-        self.correction_weight = 1.0 if budget is None else (1.0 - cfg.satisfaction_target) / budget
+        self.correction_weight = correction_weight(cfg)  # of a counted correction in the rate
 
     @property
     def model(self) -> ForwardModel:

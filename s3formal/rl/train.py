@@ -134,14 +134,15 @@ def _load_compiled_spec(path: str | None) -> CompiledSpec:
     return CompiledSpec(load_spec(path))
 
 
-def _check_resume(cfg: TrainConfig, saved: dict[str, Any]) -> TrainConfig:
-    """The saved configuration, with ``total_steps`` taken from ``cfg`` (a resumed run may be extended)."""
+def _check_resume(cfg: TrainConfig, saved: dict[str, Any], ran: str | None = None) -> TrainConfig:
+    """The saved configuration, with ``total_steps`` taken from ``cfg`` (a resumed run may be extended);
+    ``ran``: the look-ahead mode it recorded (``TrainConfig.from_record``)."""
     for name in ("env_id", "method", "seed"):
         if getattr(cfg, name) != saved[name]:
             raise ConfigError(
                 f"{name}: {getattr(cfg, name)!r} differs from the resumed run's {saved[name]!r}"
             )
-    merged = TrainConfig.from_record({**saved, "total_steps": cfg.total_steps})
+    merged = TrainConfig.from_record({**saved, "total_steps": cfg.total_steps}, ran=ran)
     return resolve(merged)
 
 
@@ -152,7 +153,7 @@ def _resolve_run(cfg: TrainConfig, run_dir: RunDir, resume: bool) -> tuple[Train
         if not run_dir.can_resume():
             raise ConfigError(f"out: {run_dir.path} holds no checkpoint to resume from")
         meta = run_dir.meta()
-        return _check_resume(cfg, meta["config"]), str(meta.get("cost_source", "env"))
+        return _check_resume(cfg, meta["config"], meta.get("lookahead")), str(meta.get("cost_source", "env"))
     cfg = resolve(cfg)
     if cfg.spec is not None:
         cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume
@@ -346,7 +347,8 @@ def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     if not run_dir.checkpoint.exists():
         raise S3FormalError(f"{run_dir.path} holds no checkpoint")
     state = run_dir.load_checkpoint()
-    cfg = resolve(TrainConfig.from_record(state["config"]))
+    ran = run_dir.meta().get("lookahead") if run_dir.config_json.is_file() else None
+    cfg = resolve(TrainConfig.from_record(state["config"], ran=ran))
     import gymnasium as gym
 
     import s3formal.envs  # noqa: F401

@@ -68,8 +68,10 @@ def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(
     want = torch.where(moved, torch.maximum(plain, size), plain) * buf.valid  # type: ignore[attr-defined]
     assert torch.allclose(buf.train_costs, want, atol=1e-6)  # type: ignore[attr-defined]
     assert bool((buf.train_costs[moved] > plain[moved]).any())  # type: ignore[attr-defined]
-    violated = (~sig.pred_holds).reshape(moved.shape) | moved
-    assert algo.violation_rate == pytest.approx(float(violated.float().mean()))  # type: ignore[attr-defined]
+    # the default budget: a correction weighs (1 - 0.97) / 0.1 of a predicted violation in the rate
+    pred = (~sig.pred_holds).reshape(moved.shape).float()
+    counted = torch.maximum(pred, moved.float() * 0.3)
+    assert algo.violation_rate == pytest.approx(float(counted.mean()), rel=1e-5)  # type: ignore[attr-defined]
 
     off, buf_off = _rollout(tmp_path / "off", intervention_cost=False)
     assert torch.equal(buf_off.actions, buf.actions)  # type: ignore[attr-defined]  # same seed, same rollout
@@ -78,7 +80,7 @@ def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(
     assert torch.allclose(buf_off.train_costs, plain, atol=1e-6)  # type: ignore[attr-defined]
     rate_off = float((~sig.pred_holds).float().mean())
     assert off.violation_rate == pytest.approx(rate_off)  # type: ignore[attr-defined]
-    assert algo.violation_rate > rate_off + 0.1  # type: ignore[attr-defined]
+    assert algo.violation_rate > rate_off + 0.05  # type: ignore[attr-defined]
 
 
 def test_the_executed_actions_credit_keeps_no_proposals_to_count(tmp_path: Path) -> None:
@@ -155,9 +157,13 @@ def test_a_replaced_discrete_proposal_counts_one(tmp_path: Path) -> None:
 
 def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Path) -> None:
     """``intervention_budget = b``: a corrected step counts ``(1 - target) / b`` of a violation in the rate
-    the multiplier follows (a predicted violation still counts 1), and the cost channel is unchanged."""
-    algo, buf = _rollout(tmp_path)
+    the multiplier follows (a predicted violation still counts 1), and the cost channel is unchanged; at
+    the violations' budget (0.03, the third configuration's) a correction counts one violation."""
+    algo, buf = _rollout(tmp_path, intervention_budget=0.03)
     algo.process_rollout(buf)  # type: ignore[attr-defined]
+    corrected = (buf.actions != buf.proposals)[..., 0].reshape(-1)  # type: ignore[attr-defined]
+    union = (~algo.signal.score_rollout(buf, {}).pred_holds) | corrected  # type: ignore[attr-defined]
+    assert algo.violation_rate == pytest.approx(float(union.float().mean()))  # type: ignore[attr-defined]
     loose, buf_l = _rollout(tmp_path / "loose", intervention_budget=0.12)
     assert torch.equal(buf_l.actions, buf.actions)  # type: ignore[attr-defined]
     loose.process_rollout(buf_l)  # type: ignore[attr-defined]
@@ -197,3 +203,27 @@ def test_the_intervention_budget_is_refused_where_it_would_not_act(
     with pytest.raises(ConfigError, match="^intervention_budget: lookahead = 'auto' runs no filter"):
         train(TrainConfig(out=str(tmp_path / "bandit"), num_envs=2, num_steps=16, total_steps=32,
                           intervention_budget=0.2, **BANDIT))  # type: ignore[arg-type]
+
+
+def test_the_default_budget_and_the_records_from_before_it() -> None:
+    """Unset, the corrections' budget is 0.1 (or the violations' own where that is larger, so a correction
+    weighs at most one violation; 1 with no violation budget at all). A record from before the setting
+    counted each correction as one violation, and reads the violations' budget, except where no
+    correction was counted."""
+    from s3formal.rl.config import DEFAULT_INTERVENTION_BUDGET, correction_weight
+
+    assert DEFAULT_INTERVENTION_BUDGET == 0.1
+    assert correction_weight(TrainConfig()) == pytest.approx(0.3)
+    assert correction_weight(TrainConfig(intervention_budget=0.06)) == pytest.approx(0.5)
+    assert correction_weight(TrainConfig(satisfaction_target=0.8)) == pytest.approx(1.0)
+    assert correction_weight(TrainConfig(satisfaction_target=1.0)) == 1.0
+    layer = resolve(TrainConfig(env_id="s3formal/Point1D-v0", spec=POINT1D, method="system3")).to_dict()
+    del layer["intervention_budget"]
+    assert TrainConfig.from_record(layer).intervention_budget == pytest.approx(0.03)
+    looser = {**layer, "satisfaction_target": 0.9}
+    assert TrainConfig.from_record(looser).intervention_budget == pytest.approx(0.1)
+    assert TrainConfig.from_record(layer, ran="off").intervention_budget is None  # auto on Discrete actions
+    assert TrainConfig.from_record({**layer, "intervention_cost": False}).intervention_budget is None
+    assert TrainConfig.from_record({**layer, "lookahead_credit": "executed"}).intervention_budget is None
+    assert TrainConfig.from_record({**layer, "constraint_objective": "fixed"}).intervention_budget is None
+    assert TrainConfig.from_record({**layer, "intervention_budget": None}).intervention_budget is None
