@@ -496,8 +496,8 @@ def _check_intervention_budget(out: TrainConfig) -> None:
         )
     if floor <= 0.0:
         raise ConfigError(
-            "intervention_budget: satisfaction_target = 1 gives the violations no budget, so a correction "
-            "would weigh nothing in the rate"
+            "intervention_budget: satisfaction_target = 1 gives the violations no budget to share, so every "
+            "correction counts as one violation whatever the budget"
         )
     if out.intervention_cost is False:
         raise ConfigError("intervention_budget: acts only where intervention_cost counts the corrections")
