@@ -224,7 +224,7 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     # a field added to TrainConfig after the trial ran reads its default (from_record), so it is a change
     # only when set away from it; a field that does not act in this configuration is none either
     inert = inert_fields(cfg)
-    if cfg.lookahead == "auto" and meta.get("lookahead") == "off":  # auto ran no filter (Discrete actions)
+    if cfg.lookahead == "auto" and ran == "off":  # auto ran no filter (Discrete actions)
         inert = inert_fields(dataclasses.replace(cfg, lookahead="off"))
     for rec in (now, recorded):  # the same file or folder, named relative to the working directory or not
         for key in ("out", "spec"):
