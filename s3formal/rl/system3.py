@@ -130,7 +130,7 @@ class System3(Algorithm):
             if size is not None:  # and the filter's interventions on the credited proposals
                 cost = torch.maximum(cost, size)
                 corrected = size.reshape(-1) > 0
-                # a correction weighs budget / intervention_budget of a violation (1: the same budget)
+                # a correction weighs (1 - target) / intervention_budget of a violation (correction_weight)
                 counted = torch.maximum(counted, corrected.float() * self.correction_weight)
                 stats["constraint/intervention_rate"] = float(corrected[buf.valid.reshape(-1)].float().mean())
             buf.train_costs = cost * buf.valid
