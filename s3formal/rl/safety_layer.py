@@ -60,7 +60,7 @@ against 3.04 at 0.721.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -69,8 +69,9 @@ from torch.distributions import Distribution
 
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
-from s3formal.eval.inputs import take_layouts
-from s3formal.rl.lookahead import FilterStats, Predict, layout_rows, predict_horizon
+from s3formal.eval.inputs import Batch, take_batch, take_layouts
+from s3formal.rl.lookahead import FilterStats, Predict, predict_horizon
+from s3formal.rl.motion import horizon_layouts
 from s3formal.rl.qp import min_norm_point
 
 __all__ = ["PLANS", "SafetyLayer", "backup_actions"]
@@ -90,10 +91,12 @@ def backup_actions(low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
     return grid.reshape(-1, low.numel())
 
 
-def _rows_of(arrays: Mapping[str, Any], idx: torch.Tensor) -> dict[str, Any]:
-    """The envs ``idx`` of per-env layouts or velocities (``(N, ...)`` arrays, or object arrays)."""
-    rows = idx.numpy()
-    return {k: np.asarray(v)[rows] for k, v in arrays.items()}
+class Scene(NamedTuple):
+    """The layouts one call of the layer reads, stacked and checked once (:meth:`SafetyLayer.scene`)."""
+
+    layouts: Batch  # the spec's objects: rows ``N``, or ``H * N`` step-major when they move per step
+    per_step: bool  # row ``h * N + i`` is env ``i``'s layout moved on ``h + 1`` steps
+    n_env: int  # ``N``
 
 
 class SafetyLayer:
@@ -227,6 +230,40 @@ class SafetyLayer:
         self.depth = (q - q[0]).clamp(min=0.0)
         return self.depth
 
+    def scene(self, layout: Mapping[str, Any], velocity: Mapping[str, np.ndarray] | None, n: int) -> Scene:
+        """The layouts of one call's ``n`` envs over the horizon, stacked and checked once (every round of
+        :meth:`correct` and every candidate of the search reads rows of them): ``L_t`` of each env, or with
+        ``velocity`` (and motion not ``"static"``) ``L_t + h v`` for each predicted step ``h``."""
+        moving = velocity if self.motion != "static" else None
+        stacked, per_step = horizon_layouts(self.spec, layout, moving, self.horizon)
+        size = n * self.horizon if per_step else n
+        blank = torch.zeros(size, self.spec.spec.obs_size, dtype=self.spec.dtype)
+        return Scene(self.spec.batch(blank, stacked), per_step, n)
+
+    def _columns(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        actions: torch.Tensor,
+        scene: Scene,
+        env: torch.Tensor,
+        then: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """``(M, H, C)``: each constraint's margin on each predicted state of the ``M`` rows (``raw``,
+        ``norm``, ``actions``: of the envs ``env`` of ``scene``), ``actions`` first and then ``then``
+        (``(M, A)``; None: the actions held), differentiable in both; the ``h``-th state against its env's
+        layout moved on ``h`` steps (motion.py)."""
+        m = raw.shape[0]
+        pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon, then)
+        rows = env.repeat(self.horizon)  # step-major: row h * M + i is row i's (h + 1)-th state
+        if scene.per_step:
+            rows = rows + torch.arange(self.horizon).repeat_interleave(m) * scene.n_env
+        batch = take_batch(scene.layouts, rows, pred.to(self.spec.dtype))
+        cols = self.spec.constraint_margins(batch).reshape(self.horizon, m, -1)  # (H, M, C)
+        if self.depth is not None:  # the h-th prediction keeps the model's h-step error, not its 1-step one
+            cols = cols - self.depth.to(cols.dtype).reshape(-1, 1, 1)
+        return cols.transpose(0, 1)
+
     def constraint_margins(
         self,
         raw: torch.Tensor,
@@ -240,14 +277,7 @@ class SafetyLayer:
         ``then`` (``(N, A)``; None: the actions held), differentiable in both; the ``h``-th state against
         the layout moved on ``h`` steps at ``velocity`` (motion.py)."""
         n = raw.shape[0]
-        pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon, then)
-        pred = pred.to(self.spec.dtype)  # (H * N, D), step-major
-        moving = velocity if self.motion != "static" else None
-        objects = take_layouts(*layout_rows(self.spec, layout, moving, torch.arange(n), self.horizon))
-        cols = self.spec.constraint_margins(pred, objects).reshape(self.horizon, n, -1)  # (H, N, C)
-        if self.depth is not None:  # the h-th prediction keeps the model's h-step error, not its 1-step one
-            cols = cols - self.depth.to(cols.dtype).reshape(-1, 1, 1)
-        return cols.transpose(0, 1)
+        return self._columns(raw, norm, actions, self.scene(layout, velocity, n), torch.arange(n), then)
 
     def margins(
         self,
@@ -259,7 +289,11 @@ class SafetyLayer:
         then: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``(N, H)``: the spec's margin (the min over its constraints) on each predicted state."""
-        cols = self.constraint_margins(raw, norm, actions, layout, velocity, then)
+        return self._spec_of(self.constraint_margins(raw, norm, actions, layout, velocity, then))
+
+    @staticmethod
+    def _spec_of(cols: torch.Tensor) -> torch.Tensor:
+        """``(M, H)``: the spec's margin, the min of the constraints' columns ``(M, H, C)`` (+inf: none)."""
         if cols.shape[-1] == 0:
             return torch.full(cols.shape[:2], torch.inf, dtype=cols.dtype)
         return cols.amin(-1)
@@ -276,20 +310,26 @@ class SafetyLayer:
         is the held action ``(N,)``: with plan ``"hold"`` the action held; with ``"backup"`` the continuation
         (the held action first, then the backup actions) whose worst predicted margin is largest."""
         n = raw.shape[0]
+        return self._planned(raw, norm, actions, self.scene(layout, velocity, n), torch.arange(n))
+
+    def _planned(
+        self, raw: torch.Tensor, norm: torch.Tensor, actions: torch.Tensor, scene: Scene, env: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n = raw.shape[0]
         with torch.no_grad():
             if self.backups is None:
                 held = torch.ones(n, dtype=torch.bool)
-                return self.margins(raw, norm, actions, layout, velocity), actions, held
+                return self._spec_of(self._columns(raw, norm, actions, scene, env)), actions, held
             then = torch.cat([actions.unsqueeze(1), self.backups.expand(n, -1, -1)], 1)  # (N, P, A)
             p = then.shape[1]
             rows = torch.arange(n).repeat_interleave(p)
-            rho = self.margins(
-                raw[rows], norm[rows], actions[rows], _rows_of(layout, rows),
-                None if velocity is None else _rows_of(velocity, rows), then.reshape(n * p, -1),
-            ).reshape(n, p, -1)
+            then = then.reshape(n * p, -1)
+            cols = self._columns(raw[rows], norm[rows], actions[rows], scene, env[rows], then)
+            rho = self._spec_of(cols).reshape(n, p, -1)
             best = rho.amin(-1).argmax(1)  # ties: the first, the held action
             pick = torch.arange(n)
-            return rho[pick, best], then[pick, best], best == 0
+            chosen = then.reshape(n, p, -1)[pick, best]
+            return rho[pick, best], chosen, best == 0
 
     def correct(
         self,
@@ -302,7 +342,9 @@ class SafetyLayer:
         """The corrected actions, which envs were corrected, and which still predict a violation."""
         a0 = actions.detach().float()
         a = torch.clamp(a0, self.low, self.high)
-        rho = self.planned(raw, norm, a, layout, velocity)[0]
+        n = raw.shape[0]
+        scene = self.scene(layout, velocity, n)
+        rho = self._planned(raw, norm, a, scene, torch.arange(n))[0]
         floor = self.floor
         unsafe = ~(rho > floor).all(1)
         out = a0.clone()
@@ -310,19 +352,17 @@ class SafetyLayer:
             return out, unsafe, unsafe
         idx = torch.nonzero(unsafe).flatten()
         sub_raw, sub_norm, b = raw[idx], norm[idx], a[idx].clone()
-        sub_layout = _rows_of(layout, idx)
-        sub_vel = None if velocity is None else _rows_of(velocity, idx)
         a_sub = b.clone()  # the proposals, clipped: the QP's centre
         moved = torch.inf  # the last round's largest change of an action
         settled = False  # the rounds ended on safe predictions (no need to predict them again)
         for _ in range(self.iters):
             then: torch.Tensor | None = None  # plan "hold": b held
             if self.backups is not None:  # the continuation keeping b safest, fixed for this round
-                _, then, hold = self.planned(sub_raw, sub_norm, b, sub_layout, sub_vel)
+                _, then, hold = self._planned(sub_raw, sub_norm, b, scene, idx)
             b.requires_grad_(True)
             if then is not None:
                 then = torch.where(hold.unsqueeze(-1), b, then)  # a held action moves with b
-            worst_c, _ = self.constraint_margins(sub_raw, sub_norm, b, sub_layout, sub_vel, then).min(1)
+            worst_c, _ = self._columns(sub_raw, sub_norm, b, scene, idx, then).min(1)
             # done when every correction is safe and the rounds have settled: a safe iterate of a curved
             # model need not be the nearest safe action yet (one linearisation overshoots it)
             if bool((worst_c.min(1).values > floor).all()) and moved <= self.settle:
@@ -354,13 +394,10 @@ class SafetyLayer:
             if settled:
                 left = torch.zeros(b.shape[0], dtype=torch.bool)
             else:
-                left = ~(self.planned(sub_raw, sub_norm, b, sub_layout, sub_vel)[0] > floor).all(1)
+                left = ~(self._planned(sub_raw, sub_norm, b, scene, idx)[0] > floor).all(1)
             if bool(left.any()):  # no safe correction by linearisation: search the box
                 k = torch.nonzero(left).flatten()
-                b[k], left[k] = self._escape(
-                    sub_raw[k], sub_norm[k], a_sub[k], b[k], _rows_of(sub_layout, k),
-                    None if sub_vel is None else _rows_of(sub_vel, k),
-                )
+                b[k], left[k] = self._escape(sub_raw[k], sub_norm[k], a_sub[k], b[k], scene, idx[k])
             still = torch.zeros_like(unsafe)
             still[idx] = left
         out[idx] = b
@@ -372,14 +409,15 @@ class SafetyLayer:
         norm: torch.Tensor,
         proposal: torch.Tensor,
         last: torch.Tensor,
-        layout: Mapping[str, Any],
-        velocity: Mapping[str, np.ndarray] | None,
+        scene: Scene,
+        env: torch.Tensor,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """For the envs the rounds left unsafe: the best of a set of candidate actions (the rounds' last
-        iterate, the proposal, the box's centre, its corners when ``A <= 3``, and ``escape_samples`` uniform
-        draws), each held over the horizon. A safe one nearest the proposal if any, else the one of least
-        mean violation over the horizon (the candidate filter's score, lookahead.py: a robot inside a
-        hazard leaves it sooner). Returns the actions and which are still unsafe."""
+        """For the envs the rounds left unsafe (``env`` of ``scene``): the best of a set of candidate
+        actions (the rounds' last iterate, the proposal, the box's centre, its corners when ``A <= 3``, and
+        ``escape_samples`` uniform draws), each held over the horizon. A safe one nearest the proposal if
+        any, else the one of least mean violation over the horizon (the candidate filter's score,
+        lookahead.py: a robot inside a hazard leaves it sooner). Returns the actions and which are still
+        unsafe."""
         k, a = last.shape
         fixed = [last, proposal, ((self.low + self.high) / 2).expand(k, a)]
         if a <= 3:
@@ -390,10 +428,8 @@ class SafetyLayer:
         cand = torch.cat([torch.stack(fixed, 1), draws], 1)  # (K, M, A)
         m = cand.shape[1]
         rows = torch.arange(k).repeat_interleave(m)
-        rho = self.planned(
-            raw[rows], norm[rows], cand.reshape(-1, a), _rows_of(layout, rows),
-            None if velocity is None else _rows_of(velocity, rows),
-        )[0].reshape(k, m, -1)  # (K, M, H)
+        rho = self._planned(raw[rows], norm[rows], cand.reshape(-1, a), scene, env[rows])[0]
+        rho = rho.reshape(k, m, -1)  # (K, M, H)
         ok = (rho > self.floor).all(-1)
         dist = (cand - proposal.unsqueeze(1)).square().sum(-1).to(rho.dtype)
         # safe candidates rank by distance; unsafe ones after them, by mean violation
