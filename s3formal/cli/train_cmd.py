@@ -71,6 +71,24 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def _refuse_changes(given: dict[str, Any], saved: dict[str, Any]) -> None:
+    """A resumed run keeps the configuration it was trained with: every field given (flags, ``--set``,
+    ``--config``) must equal the saved one, except ``total_steps`` (``--steps`` extends the run) and
+    ``spec``, which may name the same text at another path (training checks it by its digest)."""
+    from s3formal.rl.config import TrainConfig
+
+    for key, value in given.items():
+        if key in ("total_steps", "spec", "out"):
+            continue
+        wanted = TrainConfig.from_dict({**saved, key: value}).to_dict().get(key)  # in the saved form
+        if wanted != saved.get(key):
+            raise ConfigError(
+                f"{key}: the resumed run was trained with {saved.get(key)!r}, and {value!r} was given; a "
+                "resumed run keeps its configuration (--steps may extend it): train a new run in another "
+                "--out to change it"
+            )
+
+
 def run_train(args: argparse.Namespace) -> int:
     from s3formal.rl.config import TrainConfig
     from s3formal.rl.train import train
@@ -89,6 +107,7 @@ def run_train(args: argparse.Namespace) -> int:
             raise ConfigError(f"out: {args.out} holds no run to resume (no config.json)")
         meta = run_dir.meta()
         saved = TrainConfig.from_record(meta["config"], ran=meta.get("lookahead")).to_dict()
+        _refuse_changes(given, saved)
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:
         cfg = TrainConfig.from_dict({**given, "out": args.out})

@@ -72,6 +72,16 @@ class RunDir:
             cfg["spec"] = os.path.normpath(os.path.join(self.path.resolve(), cfg["spec"]))
         return meta
 
+    def relocate_spec(self, spec: str | os.PathLike[str]) -> None:
+        """Record ``spec`` as the run's spec in ``config.json`` (written atomically), where a resumed run was
+        given the same text at another path (its folder or checkout moved)."""
+        meta: dict[str, Any] = json.loads(self.config_json.read_text(encoding="utf-8"))
+        meta["config"]["spec"] = portable_path(spec, self.path)
+        fd, tmp = tempfile.mkstemp(dir=self.path, prefix=".config.", suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(json.dumps(meta, indent=2) + "\n")
+        os.replace(tmp, self.config_json)
+
     def cost_source(self) -> str:
         return str(self.meta().get("cost_source", "env"))  # runs from before the cost setting: the env's
 

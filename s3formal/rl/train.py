@@ -134,16 +134,54 @@ def _load_compiled_spec(path: str | None) -> CompiledSpec:
     return CompiledSpec(load_spec(path))
 
 
-def _check_resume(cfg: TrainConfig, saved: dict[str, Any], ran: str | None = None) -> TrainConfig:
+def _check_resume(
+    cfg: TrainConfig, saved: dict[str, Any], ran: str | None = None, digest: str | None = None
+) -> TrainConfig:
     """The saved configuration, with ``total_steps`` taken from ``cfg`` (a resumed run may be extended);
-    ``ran``: the look-ahead mode it recorded (``TrainConfig.from_record``)."""
+    ``ran``: the look-ahead mode it recorded (``TrainConfig.from_record``); ``digest``: its spec's SHA-256.
+    ``cfg.spec`` may name the run's spec at another path (the run's folder or checkout moved) where its
+    text is the recorded one (:func:`_resumed_spec`)."""
     for name in ("env_id", "method", "seed"):
         if getattr(cfg, name) != saved[name]:
             raise ConfigError(
                 f"{name}: {getattr(cfg, name)!r} differs from the resumed run's {saved[name]!r}"
             )
-    merged = TrainConfig.from_record({**saved, "total_steps": cfg.total_steps}, ran=ran)
+    spec = _resumed_spec(cfg.spec, saved.get("spec"), digest)
+    merged = TrainConfig.from_record({**saved, "total_steps": cfg.total_steps, "spec": spec}, ran=ran)
     return resolve(merged)
+
+
+def _resumed_spec(given: str | None, recorded: str | None, digest: str | None) -> str | None:
+    """The spec a resumed run reads: the recorded one (config.json's, absolute), or ``given`` where that
+    names another file with the recorded text (SHA-256 ``digest``; a record without a digest: only where
+    the recorded file is gone). Refused: another text, and a recorded spec that is gone with none given."""
+    if recorded is None:
+        if given is not None:
+            raise ConfigError(f"spec: the resumed run was trained without a spec; {given!r} was given")
+        return None
+    here = Path(recorded).is_file()
+    if given is None or Path(given).resolve() == Path(recorded).resolve():
+        if not here:
+            hint = f" (sha256 {digest[:12]}...)" if digest else ""
+            raise ConfigError(
+                f"spec: the resumed run's spec {recorded!r} is not there (config.json names it relative to "
+                f"the run's folder, so a folder moved without its checkout loses it): pass --spec FILE with "
+                f"the same text{hint}"
+            )
+        return recorded
+    if not Path(given).is_file():
+        raise ConfigError(f"spec: no such file {given!r}")
+    if digest is not None and file_sha256(given) != digest:
+        raise ConfigError(
+            f"spec: {given!r} is not the text the resumed run was trained with (sha256 {digest[:12]}...); "
+            "a changed spec is a new run: train it in another --out"
+        )
+    if digest is None and here:
+        raise ConfigError(
+            f"spec: {given!r} differs from the resumed run's {recorded!r} (its record has no digest to "
+            "compare their texts by)"
+        )
+    return str(Path(given).resolve())
 
 
 def _resolve_run(cfg: TrainConfig, run_dir: RunDir, resume: bool) -> tuple[TrainConfig, str | None]:
@@ -153,7 +191,10 @@ def _resolve_run(cfg: TrainConfig, run_dir: RunDir, resume: bool) -> tuple[Train
         if not run_dir.can_resume():
             raise ConfigError(f"out: {run_dir.path} holds no checkpoint to resume from")
         meta = run_dir.meta()
-        return _check_resume(cfg, meta["config"], meta.get("lookahead")), str(meta.get("cost_source", "env"))
+        out = _check_resume(cfg, meta["config"], meta.get("lookahead"), meta.get("spec_sha256"))
+        if out.spec is not None and Path(out.spec).resolve() != Path(meta["config"]["spec"]).resolve():
+            run_dir.relocate_spec(out.spec)  # the same text at its new path: config.json names that
+        return out, str(meta.get("cost_source", "env"))
     cfg = resolve(cfg)
     if cfg.spec is not None:
         cfg.spec = str(Path(cfg.spec).resolve())  # config.json must work from any directory on resume

@@ -1,12 +1,13 @@
-"""``s3formal train``: what resume says, the TOML field names, misspelt fields."""
+"""``s3formal train``: what resume says and refuses, a moved run, the TOML field names, misspelt fields."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
-from tests.cli.conftest import ROOT, SMALL, Cli, train_args
+from tests.cli.conftest import CP_SPEC, ROOT, SMALL, Cli, train_args
 
 
 def test_resume_says_nothing_to_do_or_how_far_it_went(cli: Cli, tmp_path: Path) -> None:
@@ -23,6 +24,54 @@ def test_resume_says_nothing_to_do_or_how_far_it_went(cli: Cli, tmp_path: Path) 
     assert "continued ppo from step 256 (update 2) to 512 steps (4 updates)" in r.stdout
     r = cli("train", "--resume", "--out", str(run), "--steps", "512", "--no-progress")
     assert "nothing to do" in r.stdout and "512 steps (4 updates)" in r.stdout
+
+
+def test_resume_refuses_a_setting_that_differs(cli: Cli, tmp_path: Path) -> None:
+    """A resumed run keeps its configuration: a flag or --set that differs from it is an error naming the
+    field, and the run is left as it was; the same values are accepted."""
+    run = tmp_path / "run"
+    assert cli(*train_args("CartPole-v1", "ppo", run)).returncode == 0
+    before = (run / "metrics.csv").read_text()
+    changes = ((["--set", "lr=0.1"], "lr"), (["--cost", "spec"], "cost"), (["--seed", "3"], "seed"))
+    for extra, field in changes:
+        r = cli("train", "--resume", "--out", str(run), "--steps", "512", "--no-progress", *extra)
+        assert r.returncode == 2, (extra, r.stdout)
+        assert r.stderr.startswith(f"s3formal: error: {field}: the resumed run was trained with "), r.stderr
+        assert "Traceback" not in r.stderr
+    assert (run / "metrics.csv").read_text() == before
+    r = cli("train", "--resume", "--out", str(run), "--steps", "384", "--set", "lr=0.0003", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "continued ppo from step 256 (update 2) to 384 steps (3 updates)" in r.stdout
+
+
+def test_a_moved_run_resumes_with_its_spec_given(cli: Cli, tmp_path: Path) -> None:
+    """config.json names the spec relative to the run: a run folder moved without its checkout cannot find
+    it. Resume says so, takes --spec with the recorded text (and records its new path), and refuses
+    another text."""
+    (tmp_path / "specs").mkdir()
+    spec = tmp_path / "specs" / "cp.s3"
+    spec.write_text(CP_SPEC, encoding="utf-8")
+    run = tmp_path / "runs" / "a"
+    assert cli(*train_args("CartPole-v1", "ppo", run, f"--spec {spec}")).returncode == 0
+    assert json.loads((run / "config.json").read_text())["config"]["spec"] == "../../specs/cp.s3"
+    moved = tmp_path / "runs" / "deeper" / "a"
+    moved.parent.mkdir()
+    run.rename(moved)
+    resume = ["train", "--resume", "--out", str(moved), "--steps", "384", "--no-progress"]
+    r = cli(*resume)
+    assert r.returncode == 2 and "is not there" in r.stderr and "pass --spec FILE" in r.stderr, r.stderr
+    other = tmp_path / "other.s3"
+    other.write_text(CP_SPEC.replace("0.05", "0.06"), encoding="utf-8")
+    r = cli(*resume, "--spec", str(other))
+    assert r.returncode == 2 and "is not the text the resumed run was trained with" in r.stderr, r.stderr
+    copy = tmp_path / "copy.s3"
+    copy.write_text(CP_SPEC, encoding="utf-8")
+    r = cli(*resume, "--spec", str(copy))
+    assert r.returncode == 0, r.stderr
+    assert "continued ppo from step 256 (update 2) to 384 steps (3 updates)" in r.stdout
+    assert json.loads((moved / "config.json").read_text())["config"]["spec"] == "../../../copy.s3"
+    r = cli("train", "--resume", "--out", str(moved), "--steps", "512", "--no-progress")  # found now
+    assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.parametrize(
