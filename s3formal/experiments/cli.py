@@ -29,6 +29,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         help="run only these rows of the sweep, comma-separated names from the config's methods "
         "(the other rows' trials are kept as they are)",
     )
+    ex.add_argument(
+        "--envs",
+        help="run only these envs of the sweep, comma-separated names as in the trial folders "
+        "(e.g. ConstrainedCartPole; the other envs' trials are kept as they are)",
+    )
     ex.add_argument("--no-aggregate", action="store_true", help="do not write OUT/report/ afterwards")
     ag = sub.add_parser("aggregate", help="tables (Markdown, CSV) and plots of a sweep into DIR/report/")
     ag.add_argument("dir", help="the sweep folder (holds experiment.json and trials/)")
@@ -57,7 +62,8 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
         address=args.address,
         progress=not args.no_progress,
         rerun_changed=args.rerun_changed,
-        methods=None if args.methods is None else [m.strip() for m in args.methods.split(",") if m.strip()],
+        methods=_names(args.methods),
+        envs=_names(args.envs),
     )
     print(
         f"{summary['out']}: {count(summary['total'], 'trial')}, {summary['skipped']} already done, "
@@ -68,6 +74,10 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
         report = aggregate(summary["out"])
         print(f"report: {report['report']}")
     return 1 if summary["error"] else 0
+
+
+def _names(arg: str | None) -> list[str] | None:
+    return None if arg is None else [m.strip() for m in arg.split(",") if m.strip()]
 
 
 def run_aggregate_cmd(args: argparse.Namespace) -> int:

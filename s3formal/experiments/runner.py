@@ -285,11 +285,13 @@ def run_experiment(
     progress: bool = True,
     rerun_changed: bool = False,
     methods: Sequence[str] | None = None,
+    envs: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the sweep of ``config`` at ``scale`` into ``out_dir`` (``runs/<name>-<scale>``).
 
     ``methods``: run only these rows (the names in the config's ``methods``; an unknown name is refused);
     the others are neither run nor cleared, so a sweep may be run a few rows at a time into one folder.
+    ``envs``: likewise, run only these envs (the trial keys' env names, e.g. ``ConstrainedCartPole``).
 
     ``backend="local"``: a spawn-context ``ProcessPoolExecutor`` of ``workers`` processes (default
     ``min(2, cpu count)``). ``backend="ray"``: Ray remote functions, on the cluster at ``address`` or on a
@@ -313,7 +315,9 @@ def run_experiment(
     meta = {"name": cfg.name, "scale": scale, "experiment": experiment, "trials": [j["key"] for j in jobs]}
     _check_experiment_json(out, meta)
     if methods is not None:
-        jobs = _only_methods(cfg, jobs, methods)
+        jobs = _only(jobs, "method", "methods", [m.name for m in cfg.methods], methods, cfg.name)
+    if envs is not None:
+        jobs = _only(jobs, "env", "envs", [e.name for e in cfg.envs], envs, cfg.name)
     _refuse_or_clear_stale(jobs, rerun_changed)
     todo = pending_trials(jobs)
     run_fn = _ray_runner(address, workers) if backend == "ray" else _local_runner(workers)
@@ -327,17 +331,18 @@ def run_experiment(
     return {"out": str(out), "total": len(jobs), "skipped": len(jobs) - len(todo), **counts}
 
 
-def _only_methods(
-    cfg: ExperimentConfig, jobs: list[dict[str, Any]], methods: Sequence[str]
+def _only(
+    jobs: list[dict[str, Any]], key: str, field: str, names: list[str], given: Sequence[str], sweep: str
 ) -> list[dict[str, Any]]:
-    names = [m.name for m in cfg.methods]
-    unknown = [m for m in methods if m not in names]
-    if unknown or not methods:
+    """The jobs whose ``key`` ("method" or "env") is one of ``given``; an unknown name is refused."""
+    unknown = [m for m in given if m not in names]
+    if unknown or not given:
+        what = "rows" if field == "methods" else "envs"
         raise ConfigError(
-            f"methods: {', '.join(map(repr, unknown)) or 'none given'}: the rows of {cfg.name!r} are "
+            f"{field}: {', '.join(map(repr, unknown)) or 'none given'}: the {what} of {sweep!r} are "
             f"{', '.join(names)}"
         )
-    return [j for j in jobs if j["method"] in set(methods)]
+    return [j for j in jobs if j[key] in set(given)]
 
 
 Runner = Callable[[list[dict[str, Any]]], Iterator[dict[str, Any]]]

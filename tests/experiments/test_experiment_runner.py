@@ -180,3 +180,23 @@ def test_portable_path_is_relative_only_below_a_shared_folder(tmp_path: Path) ->
 
     assert portable_path(tmp_path / "specs" / "a.s3", tmp_path / "runs" / "r") == "../../specs/a.s3"
     assert portable_path("/srv/specs/a.s3", tmp_path / "r") == "/srv/specs/a.s3"  # only / in common
+
+
+def test_envs_runs_only_those_envs(tmp_path: Path) -> None:
+    two = tmp_path / "two.toml"
+    two.write_text(
+        TINY.replace('methods = ["ppo", "system3"]', 'methods = ["ppo"]')
+        + f'[[envs]]\nid = "s3formal/CostlyBandit-v0"\nspec = "{ROOT / "specs" / "bandit.s3"}"\n',
+        encoding="utf-8",
+    )
+    out = tmp_path / "sweep"
+    cart, bandit = load_experiment(two).trials("smoke")
+    first = run_experiment(two, out_dir=out, workers=1, progress=False, envs=["CostlyBandit"])
+    assert (first["total"], first["ok"]) == (1, 1)
+    assert _trial(out, bandit.key)["status"] == "ok" and not (out / "trials" / cart.key).exists()
+    with pytest.raises(ConfigError, match=r"envs: 'Cart': the envs of 'tiny' are Constrained"):
+        run_experiment(two, out_dir=out, envs=["Cart"])
+    # the CLI's --envs, with --methods
+    argv = ["experiment", str(two), "--out", str(out), "--workers", "1", "--no-progress", "--no-aggregate"]
+    code = main([*argv, "--methods", "ppo", "--envs", "ConstrainedCartPole"])
+    assert code == 0 and _trial(out, cart.key)["status"] == "ok"
