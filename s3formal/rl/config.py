@@ -176,6 +176,10 @@ class TrainConfig:
     # every predicted step, or each step's own open-loop error along the executed actions ("horizon");
     # None: "one-step"
     lookahead_calibration: str | None = None
+    # "project": room the layer keeps beyond its calibrated margin, in the spec's margin units: a number
+    # >= 0, or "step" (each rollout's satisfaction_target quantile of one real step's change of the margin);
+    # None: none (0)
+    lookahead_buffer: float | str | None = None
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
     # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
     intervention_cost: bool | None = None
@@ -400,6 +404,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
                 "lookahead_calibration: the layer's margin is fixed by lookahead_margin, so nothing is "
                 "calibrated; unset one of them"
             )
+    _check_lookahead_buffer(out)
     if out.lookahead_plan is not None:
         if out.lookahead_plan not in ("hold", "backup"):
             raise ConfigError(f"lookahead_plan: must be 'hold' or 'backup', got {out.lookahead_plan!r}")
@@ -444,13 +449,35 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
-        return frozenset({"lookahead_margin", "lookahead_plan", "lookahead_calibration"})
+        return frozenset({"lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer"})
     # "exact": the grid shield's
     inert = {
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
-        "lookahead_calibration", "intervention_cost", "intervention_budget",
+        "lookahead_calibration", "lookahead_buffer", "intervention_cost", "intervention_budget",
     }
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
+
+
+def _check_lookahead_buffer(out: TrainConfig) -> None:
+    """``lookahead_buffer``: ``"step"`` or a finite number >= 0, set only where the layer calibrates."""
+    v = out.lookahead_buffer
+    if v is None:
+        return
+    number = isinstance(v, (int, float)) and not isinstance(v, bool)
+    if v != "step" and (not number or not math.isfinite(v) or v < 0):
+        raise ConfigError(f"lookahead_buffer: must be 'step' or a number >= 0, got {v!r}")
+    if out.lookahead not in ("project", "auto"):
+        raise ConfigError(
+            "lookahead_buffer: acts on the safety layer only (lookahead = 'project' or 'auto'), "
+            f"not lookahead = {out.lookahead!r}"
+        )
+    if out.lookahead_margin is not None:
+        raise ConfigError(
+            "lookahead_buffer: the layer's margin is fixed by lookahead_margin, which can hold the room "
+            "itself; unset one of them"
+        )
+    if v != "step":
+        out.lookahead_buffer = float(v)
 
 
 def _check_intervention_cost(out: TrainConfig) -> None:

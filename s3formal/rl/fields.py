@@ -92,6 +92,10 @@ FIELD_HELP: dict[str, str] = {
         "safety layer: its margin from the model's one-step error (one-step) or each predicted step's "
         "open-loop error (horizon) (null: one-step)"
     ),
+    "lookahead_buffer": (
+        "safety layer: room kept beyond its calibrated margin, in the spec's margin units: a number, or "
+        "step (one real step's change of the margin, measured each rollout) (null: 0)"
+    ),
     "intervention_cost": (
         "system3 adaptive: the cost channel and multiplier also count the filter's interventions on the "
         "credited proposals (null: on where that holds)"

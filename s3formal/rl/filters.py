@@ -47,7 +47,7 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         return "project"
     for name in (
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
-        "lookahead_calibration", "intervention_budget",
+        "lookahead_calibration", "lookahead_buffer", "intervention_budget",
     ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
@@ -114,6 +114,7 @@ def make_filter(
                 layer.calibrated = False
             layer.set_plan(cfg.lookahead_plan or DEFAULT_PLAN)
             layer.depth_calibrated = cfg.lookahead_calibration == "horizon"
+            layer.set_buffer(cfg.lookahead_buffer if cfg.lookahead_buffer is not None else 0.0)
             selector = layer
         else:
             raise ConfigError(f"lookahead: must be 'off', 'model', 'exact' or 'project', got {mode!r}")

@@ -136,6 +136,10 @@ class SafetyLayer:
         # from calibrate_depth; None ("one-step"): every step keeps the one-step margin
         self.depth: torch.Tensor | None = None
         self.depth_calibrated = False  # whether System III calls calibrate_depth after each rollout
+        # lookahead_buffer: room kept beyond the calibrated margin, in the spec's margin units: a fixed
+        # float, or "step" (calibrate measures one real step's change of the margin); 0: none
+        self.buffer_mode: float | str = 0.0
+        self.buffer = 0.0  # the buffer of the last calibration (a fixed one: from the start)
 
     @property
     def plan(self) -> str:
@@ -152,9 +156,18 @@ class SafetyLayer:
     @property
     def floor(self) -> float:
         """The predicted margin above which an action counts as safe: ``eps - min_eps`` (0 until the margin
-        is calibrated, then the model's error quantile). Corrections target ``eps``, ``min_eps`` above it,
-        which leaves the rounds room for the error of one linearisation."""
+        is calibrated, then the model's error quantile; plus the buffer where one is set). Corrections
+        target ``eps``, ``min_eps`` above it, which leaves the rounds room for the error of one
+        linearisation."""
         return self.eps - self.min_eps
+
+    def set_buffer(self, buffer: float | str) -> None:
+        """``lookahead_buffer``: a fixed room ``b >= 0`` beyond the calibrated margin (in the spec's margin
+        units; it acts from the start), or ``"step"``: ``b`` measured by :meth:`calibrate` on each rollout."""
+        self.buffer_mode = buffer
+        if buffer != "step":
+            self.eps += float(buffer) - self.buffer
+            self.buffer = float(buffer)
 
     def calibrate(
         self,
@@ -163,21 +176,35 @@ class SafetyLayer:
         objects: Mapping[str, Any],
         valid: torch.Tensor,
         quantile: float,
+        current: torch.Tensor | None = None,
     ) -> float:
-        """The margin the layer keeps, from the model's measured error: ``eps = min_eps + q`` with ``q`` the
-        ``quantile`` of ``|rho(f(s, a)) - rho(s')|`` over a rollout's valid transitions (``predicted``,
-        ``actual``: the flat predicted and real next states, ``objects`` their layouts). Actions then count
-        as safe above ``q`` (:attr:`floor`): a prediction whose margin exceeds ``q`` is, on the model's
-        record, safe in reality on that share of the steps. Sets and returns :attr:`eps` (unchanged where
-        no transition has a finite margin)."""
+        """The margin the layer keeps, from the model's measured error: ``eps = min_eps + q + b`` with ``q``
+        the ``quantile`` of ``|rho(f(s, a)) - rho(s')|`` over a rollout's valid transitions (``predicted``,
+        ``actual``: the flat predicted and real next states, ``objects`` their layouts) and ``b`` the buffer
+        (:meth:`set_buffer`; 0 by default). Actions then count as safe above ``q + b`` (:attr:`floor`): a
+        prediction whose margin exceeds ``q`` is, on the model's record, safe in reality on that share of
+        the steps. With the buffer ``"step"``, ``b`` is the ``quantile`` of one real step's change of the
+        margin, ``|rho(s') - rho(s)|`` (``current``: the flat states ``s``, read on the layouts of ``s'``):
+        room for one more step of the robot's own motion than the model foresaw. Sets and returns
+        :attr:`eps` (unchanged where no transition has a finite margin)."""
+        keep = valid.reshape(-1)
         with torch.no_grad():
             rho_pred, rho_real = (
                 self.spec.margin(x.to(self.spec.dtype), objects) for x in (predicted, actual)
             )
             err = (rho_pred - rho_real).abs()
-            err = err[valid.reshape(-1) & torch.isfinite(err)]
+            err = err[keep & torch.isfinite(err)]
+            buffer = self.buffer
+            if self.buffer_mode == "step":
+                if current is None:
+                    raise ValueError("calibrate: the buffer 'step' needs the rollout's current states")
+                travel = (rho_real - self.spec.margin(current.to(self.spec.dtype), objects)).abs()
+                travel = travel[keep & torch.isfinite(travel)]
+                if travel.numel():
+                    buffer = float(torch.quantile(travel.double(), float(quantile)))
         if err.numel():
-            self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile)))
+            self.buffer = buffer
+            self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile))) + buffer
         return self.eps
 
     def calibrate_depth(

@@ -145,8 +145,11 @@ class System3(Algorithm):
         if calibrate is not None and sig.pred is not None and getattr(self.filter, "calibrated", False):
             real = buf.next_raw_obs.reshape(-1, buf.raw_obs.shape[-1])
             q = self.cfg.satisfaction_target
-            self.layer_margin = calibrate(sig.pred, real, objects, buf.valid, q)
+            now = buf.raw_obs[:-1].reshape(real.shape)
+            self.layer_margin = calibrate(sig.pred, real, objects, buf.valid, q, current=now)
             stats["lookahead/margin"] = self.layer_margin
+            if self.filter.buffer_mode != 0.0:  # type: ignore[union-attr]
+                stats["lookahead/buffer"] = self.filter.buffer  # type: ignore[union-attr]
             if getattr(self.filter, "depth_calibrated", False):  # lookahead_calibration = "horizon"
                 depth = self.filter.calibrate_depth(  # type: ignore[union-attr]
                     buf.raw_obs, buf.actions, buf.valid, objects, q

@@ -207,11 +207,12 @@ def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
 
     model_settings = {
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
-        "lookahead_calibration", "intervention_cost", "intervention_budget",
+        "lookahead_calibration", "lookahead_buffer", "intervention_cost", "intervention_budget",
     }
     assert inert("off") == model_settings | {"lookahead_samples", "lookahead_credit"}
     assert inert("project") == inert("auto") == {"lookahead_samples"}
-    assert inert("model") == {"lookahead_margin", "lookahead_plan", "lookahead_calibration"}
+    layer_only = {"lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer"}
+    assert inert("model") == layer_only
     assert inert("exact") == model_settings
 
 
