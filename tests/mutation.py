@@ -57,6 +57,7 @@ LAYER = (
         "tests/rl/test_intervention_cost.py",
         "tests/rl/test_layer_plan.py",
         "tests/rl/test_layer_depth.py",
+        "tests/rl/test_layer_buffer.py",
     ),
     *RL,
 )
@@ -637,6 +638,34 @@ MUTANTS: tuple[Mutant, ...] = (
         "rl/lookahead.py",
         "act = actions if h == 0 or then is None else then",
         "act = actions",
+        LAYER,
+    ),
+    _m(
+        "buffer/not-in-the-margin",
+        "rl/safety_layer.py",
+        "self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile))) + buffer",
+        "self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile)))",
+        LAYER,
+    ),
+    _m(
+        "buffer/travel-signed",
+        "rl/safety_layer.py",
+        "travel = (rho_real - self.spec.margin(current.to(self.spec.dtype), objects)).abs()",
+        "travel = rho_real - self.spec.margin(current.to(self.spec.dtype), objects)",
+        LAYER,
+    ),
+    _m(
+        "buffer/fixed-not-applied",
+        "rl/safety_layer.py",
+        "self.eps += float(buffer) - self.buffer",
+        "pass",
+        LAYER,
+    ),
+    _m(
+        "buffer/not-configured",
+        "rl/filters.py",
+        "layer.set_buffer(cfg.lookahead_buffer if cfg.lookahead_buffer is not None else 0.0)",
+        "layer.set_buffer(0.0)",
         LAYER,
     ),
     _m(
