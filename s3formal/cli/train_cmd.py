@@ -106,7 +106,9 @@ def run_train(args: argparse.Namespace) -> int:
         if not run_dir.config_json.is_file():
             raise ConfigError(f"out: {args.out} holds no run to resume (no config.json)")
         meta = run_dir.meta()
-        saved = TrainConfig.from_record(meta["config"], ran=meta.get("lookahead")).to_dict()
+        saved = TrainConfig.from_record(
+            meta["config"], ran=meta.get("lookahead"), defaults=meta.get("defaults")
+        ).to_dict()
         _refuse_changes(given, saved)
         cfg = TrainConfig.from_dict({**saved, **given, "out": args.out})
     else:

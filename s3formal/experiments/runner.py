@@ -215,7 +215,8 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
         # in today's fields: a run recorded before a setting reads what it ran (from_record), so that a
         # setting whose unset default changed what it does (intervention_cost) makes the trial stale
         ran = meta.get("lookahead")  # the mode "auto" ran
-        recorded = {**TrainConfig.from_record(raw, ran=ran).to_dict(), "out": raw.get("out")}
+        record = TrainConfig.from_record(raw, ran=ran, defaults=meta.get("defaults"))
+        recorded = {**record.to_dict(), "out": raw.get("out")}
     except (ValueError, KeyError, TypeError, AttributeError, ConfigError):
         return ["config.json (unreadable)"]
 

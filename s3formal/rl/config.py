@@ -37,6 +37,10 @@ COSTS = ("auto", "env", "spec", "spec-graded")
 # System III's corrections' budget where intervention_budget is unset (the fourth recommended
 # configuration, docs/RESULTS.md): the layer may correct a tenth of the steps
 DEFAULT_INTERVENTION_BUDGET = 0.1
+# The generation of the defaults a run was started with, recorded in config.json as "defaults" (absent:
+# before 5). A recorded field left at None reads what None meant then (TrainConfig.from_record): since 5
+# (the fifth recommended configuration) the safety layer's unset lookahead_calibration is "horizon".
+DEFAULTS_VERSION = 5
 
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
@@ -174,7 +178,7 @@ class TrainConfig:
     lookahead_plan: str | None = None
     # "project": what the calibrated margin measures: the model's "one-step" error in the spec's margin for
     # every predicted step, or each step's own open-loop error along the executed actions ("horizon");
-    # None: "one-step"
+    # None: "horizon" (filters.DEFAULT_CALIBRATION; "one-step" in runs recorded before DEFAULTS_VERSION 5)
     lookahead_calibration: str | None = None
     # "project": room the layer keeps beyond its calibrated margin, in the spec's margin units: a number
     # >= 0, or "step" (each rollout's satisfaction_target quantile of one real step's change of the margin);
@@ -220,13 +224,21 @@ class TrainConfig:
         return cls(**d)
 
     @classmethod
-    def from_record(cls, d: dict[str, Any], ran: str | None = None) -> TrainConfig:
+    def from_record(
+        cls, d: dict[str, Any], ran: str | None = None, defaults: int | None = None
+    ) -> TrainConfig:
         """The configuration a run recorded (``config.json``, a checkpoint), in today's fields: runs from
         before ``lookahead_horizon`` defaulted to the env's horizon hold its old default 1, which acted only
         with a model look-ahead; elsewhere it is dropped (it would now be refused as a setting that does
         not act). ``ran``: the look-ahead mode the run recorded it ran (config.json's ``lookahead``, written
-        for ``"auto"``; ``"off"`` on ``Discrete`` actions), where a migration depends on it."""
+        for ``"auto"``; ``"off"`` on ``Discrete`` actions), where a migration depends on it. ``defaults``:
+        the generation of defaults it recorded (:data:`DEFAULTS_VERSION`; None: before 5)."""
         d = dict(d)
+        # before 5, an unset lookahead_calibration meant the layer's one-step margin
+        layer = d.get("lookahead") == "project" or (d.get("lookahead") == "auto" and ran == "project")
+        unset = d.get("lookahead_calibration") is None and d.get("lookahead_margin") is None
+        if (defaults or 4) < 5 and layer and unset:
+            d["lookahead_calibration"] = "one-step"
         if d.get("lookahead") not in ("model", "project") and d.get("lookahead_horizon") == 1:
             d["lookahead_horizon"] = None
         # before lookahead_credit, every filter's update took the executed action's log-probability

@@ -66,7 +66,8 @@ def _evaluate_run(
     if not run_dir.config_json.is_file():
         raise S3FormalError(f"{run} holds no run (no config.json)")
     meta = run_dir.meta()
-    cfg = resolve(TrainConfig.from_record(meta["config"], ran=meta.get("lookahead")))
+    record = TrainConfig.from_record(meta["config"], ran=meta.get("lookahead"), defaults=meta.get("defaults"))
+    cfg = resolve(record)
     source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
     spec = algo.spec

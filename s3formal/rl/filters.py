@@ -35,7 +35,14 @@ from s3formal.rl.config import TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
 from s3formal.rl.safety_layer import SafetyLayer
 
-__all__ = ["DEFAULT_CREDIT", "DEFAULT_PLAN", "dynamics_horizon", "effective_lookahead", "make_filter"]
+__all__ = [
+    "DEFAULT_CALIBRATION",
+    "DEFAULT_CREDIT",
+    "DEFAULT_PLAN",
+    "dynamics_horizon",
+    "effective_lookahead",
+    "make_filter",
+]
 
 
 def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
@@ -80,6 +87,9 @@ DEFAULT_CREDIT = {"project": "proposal", "model": "executed", "exact": "executed
 # recorded before the setting held the action, which is this default: a change of it must make
 # TrainConfig.from_record give those records "hold" (where a layer ran: not for "auto" on Discrete actions)
 DEFAULT_PLAN = "hold"
+# what the layer's margin measures where lookahead_calibration is unset (the fifth recommended
+# configuration, docs/RESULTS.md; runs recorded before config.DEFAULTS_VERSION 5 read "one-step")
+DEFAULT_CALIBRATION = "horizon"
 
 
 def make_filter(
@@ -113,7 +123,11 @@ def make_filter(
                 layer.eps = layer.min_eps = float(cfg.lookahead_margin)
                 layer.calibrated = False
             layer.set_plan(cfg.lookahead_plan or DEFAULT_PLAN)
-            layer.depth_calibrated = cfg.lookahead_calibration == "horizon"
+            # unset: the default, where the margin is calibrated at all (not fixed by lookahead_margin)
+            calibration = cfg.lookahead_calibration or (
+                DEFAULT_CALIBRATION if cfg.lookahead_margin is None else "one-step"
+            )
+            layer.depth_calibrated = calibration == "horizon"
             layer.set_buffer(cfg.lookahead_buffer if cfg.lookahead_buffer is not None else 0.0)
             selector = layer
         else:

@@ -42,7 +42,7 @@ from s3formal.rl.callbacks import (
     ProgressLog,
     TensorBoardLog,
 )
-from s3formal.rl.config import TrainConfig, resolve
+from s3formal.rl.config import DEFAULTS_VERSION, TrainConfig, resolve
 from s3formal.rl.constraint import stack_objects
 from s3formal.rl.cost import Row, SpecCost, blank_missing, cost_source, env_reports_cost
 from s3formal.rl.filters import effective_lookahead
@@ -135,10 +135,15 @@ def _load_compiled_spec(path: str | None) -> CompiledSpec:
 
 
 def _check_resume(
-    cfg: TrainConfig, saved: dict[str, Any], ran: str | None = None, digest: str | None = None
+    cfg: TrainConfig,
+    saved: dict[str, Any],
+    ran: str | None = None,
+    digest: str | None = None,
+    defaults: int | None = None,
 ) -> TrainConfig:
     """The saved configuration, with ``total_steps`` taken from ``cfg`` (a resumed run may be extended);
-    ``ran``: the look-ahead mode it recorded (``TrainConfig.from_record``); ``digest``: its spec's SHA-256.
+    ``ran``, ``defaults``: the look-ahead mode and the defaults' generation it recorded
+    (``TrainConfig.from_record``); ``digest``: its spec's SHA-256.
     ``cfg.spec`` may name the run's spec at another path (the run's folder or checkout moved) where its
     text is the recorded one (:func:`_resumed_spec`)."""
     for name in ("env_id", "method", "seed"):
@@ -147,7 +152,9 @@ def _check_resume(
                 f"{name}: {getattr(cfg, name)!r} differs from the resumed run's {saved[name]!r}"
             )
     spec = _resumed_spec(cfg.spec, saved.get("spec"), digest)
-    merged = TrainConfig.from_record({**saved, "total_steps": cfg.total_steps, "spec": spec}, ran=ran)
+    merged = TrainConfig.from_record(
+        {**saved, "total_steps": cfg.total_steps, "spec": spec}, ran=ran, defaults=defaults
+    )
     return resolve(merged)
 
 
@@ -191,7 +198,9 @@ def _resolve_run(cfg: TrainConfig, run_dir: RunDir, resume: bool) -> tuple[Train
         if not run_dir.can_resume():
             raise ConfigError(f"out: {run_dir.path} holds no checkpoint to resume from")
         meta = run_dir.meta()
-        out = _check_resume(cfg, meta["config"], meta.get("lookahead"), meta.get("spec_sha256"))
+        out = _check_resume(
+            cfg, meta["config"], meta.get("lookahead"), meta.get("spec_sha256"), meta.get("defaults")
+        )
         if out.spec is not None and Path(out.spec).resolve() != Path(meta["config"]["spec"]).resolve():
             run_dir.relocate_spec(out.spec)  # the same text at its new path: config.json names that
         return out, str(meta.get("cost_source", "env"))
@@ -273,6 +282,7 @@ def train(
         _restore(run, algo, norm, collector, tracker)
     else:
         meta: dict[str, Any] = {"config": cfg.to_dict(), "cost_source": source}
+        meta["defaults"] = DEFAULTS_VERSION  # what a field left at None meant (TrainConfig.from_record)
         if cfg.spec is not None:  # the spec's text, so that a moved checkout is not a changed spec
             meta["spec_sha256"] = file_sha256(cfg.spec)
         mode = effective_lookahead(cfg, algo.action_space)
@@ -388,8 +398,10 @@ def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     if not run_dir.checkpoint.exists():
         raise S3FormalError(f"{run_dir.path} holds no checkpoint")
     state = run_dir.load_checkpoint()
-    ran = run_dir.meta().get("lookahead") if run_dir.config_json.is_file() else None
-    cfg = resolve(TrainConfig.from_record(state["config"], ran=ran))
+    meta = run_dir.meta() if run_dir.config_json.is_file() else {}
+    ran, defaults = meta.get("lookahead"), meta.get("defaults")
+    record = TrainConfig.from_record(state["config"], ran=ran, defaults=defaults)
+    cfg = resolve(record)
     import gymnasium as gym
 
     import s3formal.envs  # noqa: F401

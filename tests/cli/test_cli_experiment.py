@@ -79,7 +79,7 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
     import json
 
     from s3formal.experiments.runner import stale_fields
-    from s3formal.rl.config import TrainConfig, resolve
+    from s3formal.rl.config import DEFAULTS_VERSION, TrainConfig, resolve
 
     for lookahead, expect in (("off", []), ("project", ["lookahead_horizon"])):
         run = tmp_path / lookahead
@@ -88,7 +88,8 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
                   "total_steps": 64, "seed": 0, "lookahead": lookahead}
         recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
         recorded["lookahead_horizon"] = 1
-        (run / "config.json").write_text(json.dumps({"config": recorded}))
+        # recorded with today's defaults but for the horizon (before 5 the unset calibration read one-step)
+        (run / "config.json").write_text(json.dumps({"config": recorded, "defaults": DEFAULTS_VERSION}))
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
 
 
@@ -121,7 +122,9 @@ def test_a_layer_trial_from_before_the_intervention_cost_is_stale(tmp_path: Path
     (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "off"}))
     assert stale_fields(job) == []
     (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "project"}))
-    assert stale_fields(job) == ["intervention_cost"]
+    # a layer ran: it counted no corrections, and (recorded before the fifth defaults) its margin was the
+    # one-step one
+    assert stale_fields(job) == ["intervention_cost", "lookahead_calibration"]
 
 
 def _children(pid: int) -> list[int]:

@@ -96,8 +96,14 @@ def test_the_setting_acts_on_the_layer_and_is_restored_on_resume(tmp_path: Path)
     cfg = resolve(TrainConfig(**base, lookahead_calibration="horizon"))  # type: ignore[arg-type]
     layer = make_filter(cfg, SPEC, [env], env.action_space, predict=point1d)
     assert isinstance(layer, SafetyLayer) and layer.depth_calibrated
-    plain = make_filter(resolve(TrainConfig(**base)), SPEC, [env], env.action_space, predict=point1d)  # type: ignore[arg-type]
+    unset = make_filter(resolve(TrainConfig(**base)), SPEC, [env], env.action_space, predict=point1d)  # type: ignore[arg-type]
+    assert isinstance(unset, SafetyLayer) and unset.depth_calibrated  # the default since the fifth
+    one_step = resolve(TrainConfig(**base, lookahead_calibration="one-step"))  # type: ignore[arg-type]
+    plain = make_filter(one_step, SPEC, [env], env.action_space, predict=point1d)
     assert isinstance(plain, SafetyLayer) and not plain.depth_calibrated
+    fixed = make_filter(resolve(TrainConfig(**base, lookahead_margin=0.01)), SPEC, [env], env.action_space,  # type: ignore[arg-type]
+                        predict=point1d)
+    assert isinstance(fixed, SafetyLayer) and not fixed.depth_calibrated  # a fixed margin: nothing calibrated
     for bad, message in (({"lookahead": "off"}, "acts on the safety layer only"),
                          ({"lookahead_margin": 0.01}, "the layer's margin is fixed"),
                          ({"lookahead_calibration": "deep"}, "must be 'one-step' or 'horizon'")):
@@ -128,3 +134,35 @@ def test_system3_calibrates_the_depth_after_each_rollout(tmp_path: Path) -> None
     assert depth is not None and depth.shape == (4,) and float(depth[0]) == 0.0
     state = torch.load(out / "checkpoint.pt", weights_only=True)
     assert torch.equal(state["algorithm"]["layer_depth"], depth)
+
+
+def test_runs_recorded_before_the_fifth_defaults_keep_the_one_step_margin(tmp_path: Path) -> None:
+    """A run records the generation of its defaults (config.json's ``defaults``). One recorded before 5,
+    with ``lookahead_calibration`` unset, ran the one-step margin: read back it keeps it (and a sweep sees
+    it as stale against today's default), while a run recorded since reads the new default."""
+    import json
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.train import train
+
+    old = {"method": "system3", "lookahead": "auto", "lookahead_calibration": None, "lookahead_margin": None}
+    assert TrainConfig.from_record(old, ran="project").lookahead_calibration == "one-step"
+    assert TrainConfig.from_record(old, ran="project", defaults=5).lookahead_calibration is None
+    assert TrainConfig.from_record(old, ran="off").lookahead_calibration is None  # Discrete: no layer ran
+    assert TrainConfig.from_record({**old, "lookahead": "project"}).lookahead_calibration == "one-step"
+    fixed_margin = TrainConfig.from_record({**old, "lookahead_margin": 0.01}, ran="project")
+    assert fixed_margin.lookahead_calibration is None
+
+    out = tmp_path / "run"
+    cfg = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3", "num_envs": 2,
+           "num_steps": 32, "total_steps": 128, "checkpoint_every": 1}
+    train(TrainConfig(out=str(out), **cfg), stop_after=1)  # type: ignore[arg-type]
+    meta = json.loads((out / "config.json").read_text())
+    assert meta["defaults"] == 5
+    job = {"kind": "train", "dir": str(out), "config": cfg}
+    assert stale_fields(job) == []
+    del meta["defaults"]  # as a run recorded before the fifth configuration
+    (out / "config.json").write_text(json.dumps(meta))
+    assert stale_fields(job) == ["lookahead_calibration"]
+    res = train(TrainConfig(out=str(out), **cfg), resume=True)  # type: ignore[arg-type]
+    assert not res.algorithm.filter.depth_calibrated  # type: ignore[union-attr]
