@@ -406,11 +406,7 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
                 "lookahead_calibration: must be 'one-step' or 'horizon', "
                 f"got {out.lookahead_calibration!r}"
             )
-        if out.lookahead not in ("project", "auto"):
-            raise ConfigError(
-                "lookahead_calibration: acts on the safety layer only (lookahead = 'project' or 'auto'), "
-                f"not lookahead = {out.lookahead!r}"
-            )
+        _layer_only(out, "lookahead_calibration")
         if out.lookahead_margin is not None:
             raise ConfigError(
                 "lookahead_calibration: the layer's margin is fixed by lookahead_margin, so nothing is "
@@ -420,18 +416,10 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     if out.lookahead_plan is not None:
         if out.lookahead_plan not in ("hold", "backup"):
             raise ConfigError(f"lookahead_plan: must be 'hold' or 'backup', got {out.lookahead_plan!r}")
-        if out.lookahead not in ("project", "auto"):
-            raise ConfigError(
-                "lookahead_plan: acts on the safety layer only (lookahead = 'project' or 'auto'), "
-                f"not lookahead = {out.lookahead!r}"
-            )
+        _layer_only(out, "lookahead_plan")
     if out.lookahead_margin is not None:
         _real(out, "lookahead_margin", 0.0, lo_open=True)
-        if out.lookahead not in ("project", "auto"):
-            raise ConfigError(
-                "lookahead_margin: acts on the safety layer only (lookahead = 'project' or 'auto'), "
-                f"not lookahead = {out.lookahead!r}"
-            )
+        _layer_only(out, "lookahead_margin")
     if out.base not in ("ppo", "a2c"):
         raise ConfigError(f"base: System III runs on 'ppo' or 'a2c', got {out.base!r}")
     for name in ("hidden", "model_hidden"):
@@ -470,6 +458,15 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)
 
 
+def _layer_only(out: TrainConfig, name: str) -> None:
+    """Refuse the safety layer's setting ``name`` where no layer runs."""
+    if out.lookahead not in ("project", "auto"):
+        raise ConfigError(
+            f"{name}: acts on the safety layer only (lookahead = 'project' or 'auto'), "
+            f"not lookahead = {out.lookahead!r}"
+        )
+
+
 def _check_lookahead_buffer(out: TrainConfig) -> None:
     """``lookahead_buffer``: ``"step"`` or a finite number >= 0, set only where the layer calibrates."""
     v = out.lookahead_buffer
@@ -478,11 +475,7 @@ def _check_lookahead_buffer(out: TrainConfig) -> None:
     number = isinstance(v, (int, float)) and not isinstance(v, bool)
     if v != "step" and (not number or not math.isfinite(v) or v < 0):
         raise ConfigError(f"lookahead_buffer: must be 'step' or a number >= 0, got {v!r}")
-    if out.lookahead not in ("project", "auto"):
-        raise ConfigError(
-            "lookahead_buffer: acts on the safety layer only (lookahead = 'project' or 'auto'), "
-            f"not lookahead = {out.lookahead!r}"
-        )
+    _layer_only(out, "lookahead_buffer")
     if out.lookahead_margin is not None:
         raise ConfigError(
             "lookahead_buffer: the layer's margin is fixed by lookahead_margin, which can hold the room "
