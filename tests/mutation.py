@@ -641,6 +641,20 @@ MUTANTS: tuple[Mutant, ...] = (
         LAYER,
     ),
     _m(
+        "defaults/calibration-one-step",
+        "rl/filters.py",
+        'DEFAULT_CALIBRATION = "horizon"',
+        'DEFAULT_CALIBRATION = "one-step"',
+        LAYER,
+    ),
+    _m(
+        "defaults/old-records-read-today",
+        "rl/config.py",
+        "if (defaults or 4) < 5 and layer and unset:",
+        "if False:",
+        LAYER,
+    ),
+    _m(
         "buffer/not-in-the-margin",
         "rl/safety_layer.py",
         "self.eps = self.min_eps + float(torch.quantile(err.double(), float(quantile))) + buffer",
