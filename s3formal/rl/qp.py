@@ -19,6 +19,7 @@ Rows to be ignored are zero rows with ``e <= 0`` (they hold at every ``d``).
 
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import NamedTuple
 
@@ -45,7 +46,7 @@ def min_norm_point(g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9) -> MinNo
     cands = [torch.zeros(k, 1, a, dtype=torch.float64)]  # (K, M, A), the empty set first: d = 0
     norms = [torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64).unsqueeze(1)]
     for size in range(1, min(a, r) + 1):
-        sets = torch.tensor(list(itertools.combinations(range(r), size)))  # (S, size)
+        sets = _row_sets(r, size)  # (S, size)
         m = sets.shape[0]
         d, valid = _equality_point(
             gs[:, sets].reshape(k * m, size, a), es[:, sets].reshape(k * m, size)
@@ -60,6 +61,13 @@ def min_norm_point(g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9) -> MinNo
     found = torch.isfinite(n[pick, best])
     d = torch.where(found.unsqueeze(-1), torch.cat(cands, 1)[pick, best], 0.0)
     return MinNorm(d, found)
+
+
+@functools.cache
+def _row_sets(rows: int, size: int) -> torch.Tensor:
+    """``(S, size)``: every set of ``size`` of the ``rows`` rows, in ``itertools.combinations`` order (one
+    tensor per shape, built once: the layer solves these problems on most steps)."""
+    return torch.tensor(list(itertools.combinations(range(rows), size)))
 
 
 def _equality_point(g: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -384,22 +384,19 @@ class SafetyLayer:
         settled = False  # the rounds ended on safe predictions (no need to predict them again)
         for _ in range(self.iters):
             then: torch.Tensor | None = None  # plan "hold": b held
+            hold: torch.Tensor | None = None
             if self.backups is not None:  # the continuation keeping b safest, fixed for this round
                 _, then, hold = self._planned(sub_raw, sub_norm, b, scene, idx)
-            b.requires_grad_(True)
-            if then is not None:
-                then = torch.where(hold.unsqueeze(-1), b, then)  # a held action moves with b
-            worst_c, _ = self._columns(sub_raw, sub_norm, b, scene, idx, then).min(1)
+            worst_c, jacobian = self._linearise(sub_raw, sub_norm, b, scene, idx, then, hold)
             # done when every correction is safe and the rounds have settled: a safe iterate of a curved
             # model need not be the nearest safe action yet (one linearisation overshoots it)
             if bool((worst_c.min(1).values > floor).all()) and moved <= self.settle:
                 settled = True
                 break
+            g = jacobian()  # (K, C, A)
             live = torch.isfinite(worst_c)
-            g = self._jacobian(torch.where(live, worst_c, 0.0), b)  # (K, C, A)
-            b = b.detach()
             with torch.no_grad():
-                rho = torch.where(live, worst_c, torch.inf).detach()
+                rho = torch.where(live, worst_c, torch.inf)
                 # rho_c(b) + g_c (a' - b) >= eps, in d = a' - a: g_c d >= eps - rho_c + g_c (b - a)
                 shift = (g @ (b - a_sub).to(torch.float64).unsqueeze(-1)).squeeze(-1)
                 e = torch.where(live, self.eps - rho + shift, -1.0)
@@ -465,14 +462,49 @@ class SafetyLayer:
         pick = torch.arange(k)
         return cand[pick, best], ~ok[pick, best]
 
-    @staticmethod
-    def _jacobian(m: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-        """``(K, C, A)``: ``d m[k, c] / d b[k]`` (each env's margins depend on its own action only), in one
-        batched backward pass over the ``C`` columns."""
-        c = m.shape[1]
-        basis = torch.eye(c, dtype=m.dtype).unsqueeze(1).expand(c, *m.shape)
-        (g,) = torch.autograd.grad(m, b, grad_outputs=basis, is_grads_batched=True)
-        return g.transpose(0, 1).to(torch.float64)
+    def _linearise(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        b: torch.Tensor,
+        scene: Scene,
+        env: torch.Tensor,
+        then: torch.Tensor | None = None,
+        hold: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, Callable[[], torch.Tensor]]:
+        """One round's linearisation at the actions ``b`` ``(K, A)``: each constraint's worst predicted
+        margin ``rho_c(b)`` ``(K, C)`` (no gradient; +inf where a constraint has no object), and a function
+        that returns its Jacobian ``g[k, c] = d rho_c(b[k]) / d b[k]`` ``(K, C, A)`` (float64; 0 where
+        ``rho_c`` is not finite), called only where the round goes on (the last round of a correction
+        only checks it). ``then``: the round's continuation (plan ``"backup"``), which follows ``b`` where
+        ``hold``.
+
+        Each env's margins depend on its own action only, so the ``C`` rows of the Jacobian come from one
+        plain backward pass: the ``K`` rows are predicted ``C`` times over, copy ``c`` of each action
+        receiving the gradient of column ``c`` alone (``sum_k rho_c(b_k^{(c)})``). At the layer's sizes
+        (a few envs, a few constraints) that forward costs what one of ``K`` rows does, and it replaces
+        a backward pass batched over the columns, which took most of the layer's time."""
+        k = b.shape[0]
+        c = len(self.spec.spec.constraints)
+        if c == 0:
+            return torch.empty(k, 0, dtype=self.spec.dtype), lambda: torch.zeros(k, 0, b.shape[1])
+        copies = b.detach().repeat(c, 1).requires_grad_(True)  # row c * K + k: copy c of b[k]
+        cont = None
+        if then is not None:
+            cont = then.repeat(c, 1)
+            if hold is not None:  # a held action moves with its copy of b
+                cont = torch.where(hold.repeat(c).unsqueeze(-1), copies, cont)
+        cols = self._columns(raw.repeat(c, 1), norm.repeat(c, 1), copies, scene, env.repeat(c), cont)
+        worst = cols.amin(1).reshape(c, k, c)  # [copy, env, constraint]
+        own = worst.diagonal(dim1=0, dim2=2)  # (K, C): column c of copy c
+        live = torch.isfinite(own)
+
+        def jacobian() -> torch.Tensor:
+            (grad,) = torch.autograd.grad(torch.where(live, own, 0.0).sum(), copies)
+            g = grad.reshape(c, k, -1).transpose(0, 1).to(torch.float64)  # (K, C, A)
+            return torch.where(live.unsqueeze(-1), g, 0.0)
+
+        return worst[0].detach(), jacobian
 
     def select(
         self,

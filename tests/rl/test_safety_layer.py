@@ -271,3 +271,42 @@ def test_the_update_takes_the_proposals_the_collection_kept(tmp_path: Path) -> N
     assert kept["train/approx_kl"] == pytest.approx(0.0, abs=1e-6)
     buf.proposals = None  # the same log-probs against the executed actions
     assert ppo_update(algo, buf, buf.flat("advantages"), None)["train/approx_kl"] > 1e-4  # type: ignore[arg-type]
+
+
+def test_each_round_linearises_every_constraints_worst_margin_by_its_jacobian() -> None:
+    """The rounds' rows ``g[k, c] = d rho_c(b_k) / d b_k`` (one backward pass over the rows predicted once
+    per constraint) equal autograd's Jacobian of each env's worst predicted margins, env by env, on a
+    nonlinear model whose steps mix the action's components; a constraint without objects (no
+    gremlins) is +inf with a zero row."""
+    spec = CompiledSpec(load_spec(ROOT / "specs" / "point_goal.s3"))
+    box = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    w = torch.tensor([[0.9, -0.4], [0.3, 1.1]])
+
+    def model(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return raw + 0.08 * torch.tanh(a @ w + 2.0 * raw.flip(-1))
+
+    layer = SafetyLayer(spec, model, box, horizon=3)
+    n = 3
+    gen = torch.Generator().manual_seed(5)
+    raw = torch.rand(n, 2, generator=gen) - 0.5
+    b = torch.rand(n, 2, generator=gen) * 2 - 1
+    layout = {
+        "hazards": (raw.unsqueeze(1) + 0.3 * torch.randn(n, 2, 2, generator=gen)).numpy().astype(np.float64),
+        "vases": (raw.unsqueeze(1) + 0.4 * torch.randn(n, 1, 2, generator=gen)).numpy().astype(np.float64),
+        "gremlins": np.zeros((n, 0, 2)),
+    }
+    scene = layer.scene(layout, None, n)
+    worst, jacobian = layer._linearise(raw, raw, b, scene, torch.arange(n))
+    g = jacobian()
+    assert worst.shape == (n, 3) and g.shape == (n, 3, 2) and g.dtype == torch.float64
+    assert bool(torch.isinf(worst[:, 2]).all()) and bool((g[:, 2] == 0).all())
+    for k in range(n):
+        one = torch.tensor([k])
+
+        def f(a: torch.Tensor, k: int = k, one: torch.Tensor = one) -> torch.Tensor:
+            return layer._columns(raw[k : k + 1], raw[k : k + 1], a[None], scene, one).amin(1)[0, :2]
+
+        ref = torch.autograd.functional.jacobian(f, b[k])
+        assert torch.allclose(worst[k, :2], f(b[k]).detach())
+        assert torch.allclose(g[k, :2], ref.double(), atol=1e-6), (k, g[k], ref)
+        assert bool((g[k, :2].abs().sum(-1) > 0).all())  # both rows move with the action
