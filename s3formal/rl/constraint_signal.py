@@ -85,6 +85,12 @@ class ConstraintSignal:
         """``f(s, a)`` for raw and normalised observations and actions in the policy's encoding."""
         return self.model(raw, norm, encode_actions(self.action_space, actions))
 
+    def predict_frozen(self, raw: torch.Tensor, norm: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """:meth:`predict` on the model's detached weights: the same values, differentiable in the actions
+        only. The look-ahead filters and the safety layer differentiate their predictions in the action and
+        never train the model, so their graphs need no node of its parameters."""
+        return self.model.frozen(raw, norm, encode_actions(self.action_space, actions))
+
     def predict_rollout(self, buf: RolloutBuffer) -> torch.Tensor:
         """``f(s_t, a_t)`` of every flat transition of ``buf`` ``(T * N, D)``."""
         raw = buf.flat("raw_obs")[: buf.steps * buf.num_envs]

@@ -77,7 +77,7 @@ def attach_filter(algo: Algorithm, envs: list[Any], norm: RunningNorm) -> None:
     from s3formal.rl.filters import make_filter
 
     signal = getattr(algo, "signal", None)  # System III's ConstraintSignal
-    predict = signal.predict if signal is not None else None
+    predict = signal.predict_frozen if signal is not None else None
     algo.set_filter(make_filter(algo.cfg, algo.spec, envs, algo.action_space, norm, predict))
 
 

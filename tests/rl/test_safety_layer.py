@@ -310,3 +310,35 @@ def test_each_round_linearises_every_constraints_worst_margin_by_its_jacobian() 
         assert torch.allclose(worst[k, :2], f(b[k]).detach())
         assert torch.allclose(g[k, :2], ref.double(), atol=1e-6), (k, g[k], ref)
         assert bool((g[k, :2].abs().sum(-1) > 0).all())  # both rows move with the action
+
+
+def test_the_layer_predicts_on_the_models_frozen_weights(tmp_path: Path) -> None:
+    """The layer runs on System III's own model (``predict_frozen``): its predictions are the model's, bit
+    for bit, and differentiable in the action, but its corrections leave no gradient on the model's
+    parameters (the model learns from real transitions only)."""
+    from s3formal.rl.config import resolve
+    from s3formal.rl.normalize import RunningNorm
+    from s3formal.rl.train import attach_filter, build_algorithm
+
+    cfg = resolve(
+        TrainConfig(
+            env_id="s3formal/Point1D-v0",
+            spec=str(ROOT / "specs" / "point1d.s3"),
+            method="system3",
+            out=str(tmp_path),
+            lookahead="project",
+        )
+    )
+    env = gym.make(cfg.env_id)
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
+    attach_filter(algo, [env], RunningNorm(2, enabled=False))
+    layer = algo.filter
+    raw = torch.tensor([[0.3, 0.2], [0.5, 0.9]])
+    a = torch.tensor([[0.4], [1.0]], requires_grad=True)
+    pred = layer.predict(raw, raw, a)  # type: ignore[attr-defined]
+    assert torch.equal(pred, algo.signal.predict(raw, raw, a))  # type: ignore[attr-defined]
+    pred.sum().backward()
+    assert a.grad is not None and bool((a.grad != 0).any())
+    assert all(p.grad is None for p in algo.signal.model.parameters())  # type: ignore[attr-defined]
+    layer.correct(raw, raw, torch.ones(2, 1), {})  # type: ignore[attr-defined]
+    assert all(p.grad is None for p in algo.signal.model.parameters())  # type: ignore[attr-defined]
