@@ -176,6 +176,10 @@ class TrainConfig:
     # "project": what follows the checked action over the horizon: "hold" (the action held) or "backup"
     # (the best of the held action and constant backup actions: safety_layer.py); None: the layer's default
     lookahead_plan: str | None = None
+    # "project": what the layer executes where no action it tries is predicted safe: the one of least mean
+    # violation over the horizon ("least-violation"), or, where the current state already violates the
+    # spec, the policy's proposal ("proposal-inside"); None: "least-violation" (filters.DEFAULT_ESCAPE)
+    lookahead_escape: str | None = None
     # "project": what the calibrated margin measures: the model's "one-step" error in the spec's margin for
     # every predicted step, or each step's own open-loop error along the executed actions ("horizon");
     # None: "horizon" (filters.DEFAULT_CALIBRATION; "one-step" in runs recorded before DEFAULTS_VERSION 5)
@@ -413,6 +417,13 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
                 "calibrated; unset one of them"
             )
     _check_lookahead_buffer(out)
+    if out.lookahead_escape is not None:
+        if out.lookahead_escape not in ("least-violation", "proposal-inside"):
+            raise ConfigError(
+                "lookahead_escape: must be 'least-violation' or 'proposal-inside', "
+                f"got {out.lookahead_escape!r}"
+            )
+        _layer_only(out, "lookahead_escape")
     if out.lookahead_plan is not None:
         if out.lookahead_plan not in ("hold", "backup"):
             raise ConfigError(f"lookahead_plan: must be 'hold' or 'backup', got {out.lookahead_plan!r}")
@@ -449,10 +460,11 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
-        return frozenset({"lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer"})
+        layer = ("lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer")
+        return frozenset({*layer, "lookahead_escape"})
     # "exact": the grid shield's
     inert = {
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "lookahead_escape",
         "lookahead_calibration", "lookahead_buffer", "intervention_cost", "intervention_budget",
     }
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)

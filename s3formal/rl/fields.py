@@ -90,7 +90,12 @@ FIELD_HELP: dict[str, str] = {
     ),
     "lookahead_calibration": (
         "safety layer: its margin from the model's one-step error (one-step) or each predicted step's "
-        "open-loop error (horizon) (null: one-step)"
+        "open-loop error (horizon) (null: horizon, or one-step where lookahead_margin is set)"
+    ),
+    "lookahead_escape": (
+        "safety layer: where nothing it tries is predicted safe, the action of least mean violation "
+        "(least-violation) or, from a state already violating the spec, the policy's proposal "
+        "(proposal-inside) (null: least-violation)"
     ),
     "lookahead_buffer": (
         "safety layer: room kept beyond its calibrated margin, in the spec's margin units: a number, or "

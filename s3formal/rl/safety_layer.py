@@ -74,9 +74,11 @@ from s3formal.rl.lookahead import FilterStats, Predict, predict_horizon
 from s3formal.rl.motion import horizon_layouts
 from s3formal.rl.qp import min_norm_point
 
-__all__ = ["PLANS", "SafetyLayer", "backup_actions"]
+__all__ = ["ESCAPES", "PLANS", "SafetyLayer", "backup_actions"]
 
 PLANS = ("hold", "backup")  # lookahead_plan: what follows the checked action over the horizon
+# lookahead_escape: what the layer executes where no action it tries is predicted safe
+ESCAPES = ("least-violation", "proposal-inside")
 
 
 def backup_actions(low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
@@ -129,6 +131,9 @@ class SafetyLayer:
         self.credit = "executed"  # the update's log-probs where the layer intervened (filters.make_filter)
         self.settle = 1e-3  # a round that changes no action by more than this ends the rounds
         self.escape_samples = 16  # uniform candidates of the search where no correction is safe
+        # where no candidate of the search is safe: the one of least mean violation ("least-violation"),
+        # or, where the current state already violates the spec, the policy's proposal ("proposal-inside")
+        self.escape = "least-violation"
         self.stats = FilterStats()  # what select counts when given no other
         self.motion = motion  # moving objects: "constant-velocity" extrapolation or "static" (motion.py)
         self.backups: torch.Tensor | None = None  # plan "hold": None; "backup": set_plan's actions (P, A)
@@ -421,11 +426,20 @@ class SafetyLayer:
                 left = ~(self._planned(sub_raw, sub_norm, b, scene, idx)[0] > floor).all(1)
             if bool(left.any()):  # no safe correction by linearisation: search the box
                 k = torch.nonzero(left).flatten()
-                b[k], left[k] = self._escape(sub_raw[k], sub_norm[k], a_sub[k], b[k], scene, idx[k])
+                inside = self._inside(raw, layout, idx[k]) if self.escape == "proposal-inside" else None
+                b[k], left[k] = self._escape(sub_raw[k], sub_norm[k], a_sub[k], b[k], scene, idx[k], inside)
             still = torch.zeros_like(unsafe)
             still[idx] = left
         out[idx] = b
         return out, unsafe, still
+
+    def _inside(self, raw: torch.Tensor, layout: Mapping[str, Any], env: torch.Tensor) -> torch.Tensor:
+        """``(K,)``: whether the current states of the envs ``env`` (rows of ``raw``) already violate the
+        spec on the current layouts ``L_t`` (margin <= 0)."""
+        stacked, _ = horizon_layouts(self.spec, layout, None, 1)  # L_t of every env, unmoved
+        blank = torch.zeros(raw.shape[0], self.spec.spec.obs_size, dtype=self.spec.dtype)
+        now = take_batch(self.spec.batch(blank, stacked), env, raw[env].to(self.spec.dtype))
+        return ~(self.spec.margin(now) > 0)
 
     def _escape(
         self,
@@ -435,13 +449,15 @@ class SafetyLayer:
         last: torch.Tensor,
         scene: Scene,
         env: torch.Tensor,
+        inside: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """For the envs the rounds left unsafe (``env`` of ``scene``): the best of a set of candidate
         actions (the rounds' last iterate, the proposal, the box's centre, its corners when ``A <= 3``, and
         ``escape_samples`` uniform draws), each held over the horizon. A safe one nearest the proposal if
         any, else the one of least mean violation over the horizon (the candidate filter's score,
-        lookahead.py: a robot inside a hazard leaves it sooner). Returns the actions and which are still
-        unsafe."""
+        lookahead.py: a robot inside a hazard leaves it sooner), except where ``inside`` (``(K,)``, with
+        ``escape = "proposal-inside"``: the current state already violates the spec), which keep the
+        proposal. Returns the actions and which are still unsafe."""
         k, a = last.shape
         fixed = [last, proposal, ((self.low + self.high) / 2).expand(k, a)]
         if a <= 3:
@@ -459,6 +475,8 @@ class SafetyLayer:
         # safe candidates rank by distance; unsafe ones after them, by mean violation
         key = torch.where(ok, -dist, rho.clamp(max=0.0).mean(-1) - 1e6)
         best = key.argmax(1)
+        if inside is not None:  # nothing safe and already inside: the policy's proposal (candidate 1)
+            best = torch.where(inside & ~ok.any(1), 1, best)
         pick = torch.arange(k)
         return cand[pick, best], ~ok[pick, best]
 

@@ -206,12 +206,14 @@ def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
         return set(inert_fields(TrainConfig(lookahead=mode)))
 
     model_settings = {
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan",
+        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "lookahead_escape",
         "lookahead_calibration", "lookahead_buffer", "intervention_cost", "intervention_budget",
     }
     assert inert("off") == model_settings | {"lookahead_samples", "lookahead_credit"}
     assert inert("project") == inert("auto") == {"lookahead_samples"}
-    layer_only = {"lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer"}
+    layer_only = {
+        "lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer", "lookahead_escape"
+    }
     assert inert("model") == layer_only
     assert inert("exact") == model_settings
 
