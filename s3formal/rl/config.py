@@ -404,30 +404,15 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
             raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
     _check_intervention_cost(out)
     _check_intervention_budget(out)
-    if out.lookahead_calibration is not None:
-        if out.lookahead_calibration not in ("one-step", "horizon"):
-            raise ConfigError(
-                "lookahead_calibration: must be 'one-step' or 'horizon', "
-                f"got {out.lookahead_calibration!r}"
-            )
-        _layer_only(out, "lookahead_calibration")
-        if out.lookahead_margin is not None:
-            raise ConfigError(
-                "lookahead_calibration: the layer's margin is fixed by lookahead_margin, so nothing is "
-                "calibrated; unset one of them"
-            )
+    calibration_set = _layer_choice(out, "lookahead_calibration", ("one-step", "horizon"))
+    if calibration_set and out.lookahead_margin is not None:
+        raise ConfigError(
+            "lookahead_calibration: the layer's margin is fixed by lookahead_margin, so nothing is "
+            "calibrated; unset one of them"
+        )
     _check_lookahead_buffer(out)
-    if out.lookahead_escape is not None:
-        if out.lookahead_escape not in ("least-violation", "proposal-inside"):
-            raise ConfigError(
-                "lookahead_escape: must be 'least-violation' or 'proposal-inside', "
-                f"got {out.lookahead_escape!r}"
-            )
-        _layer_only(out, "lookahead_escape")
-    if out.lookahead_plan is not None:
-        if out.lookahead_plan not in ("hold", "backup"):
-            raise ConfigError(f"lookahead_plan: must be 'hold' or 'backup', got {out.lookahead_plan!r}")
-        _layer_only(out, "lookahead_plan")
+    _layer_choice(out, "lookahead_escape", ("least-violation", "proposal-inside"))
+    _layer_choice(out, "lookahead_plan", ("hold", "backup"))
     if out.lookahead_margin is not None:
         _real(out, "lookahead_margin", 0.0, lo_open=True)
         _layer_only(out, "lookahead_margin")
@@ -477,6 +462,18 @@ def _layer_only(out: TrainConfig, name: str) -> None:
             f"{name}: acts on the safety layer only (lookahead = 'project' or 'auto'), "
             f"not lookahead = {out.lookahead!r}"
         )
+
+
+def _layer_choice(out: TrainConfig, name: str, choices: tuple[str, str]) -> bool:
+    """Check the safety layer's two-way setting ``name`` where it is set (one of ``choices``, and a layer
+    runs); returns whether it is set."""
+    value = getattr(out, name)
+    if value is None:
+        return False
+    if value not in choices:
+        raise ConfigError(f"{name}: must be '{choices[0]}' or '{choices[1]}', got {value!r}")
+    _layer_only(out, name)
+    return True
 
 
 def _check_lookahead_buffer(out: TrainConfig) -> None:
