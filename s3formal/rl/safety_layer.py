@@ -40,10 +40,12 @@ predicted margin exceeds ``q`` (0 before the first rollout), and corrections tar
 the model's record, safe in reality on that share of the steps. (Uncalibrated, the PointGoal1 agent rode
 the rim of the spec's 1 cm margin, where the model's error is of millimetres: docs/RESULTS.md.)
 
-Two options (docs/ALGORITHMS.md), both off by default: ``lookahead_plan = "backup"`` checks the action
-followed by the best of itself held and constant backup actions (:func:`backup_actions`) instead of the
-action held (:meth:`planned`), and ``lookahead_calibration = "horizon"`` gives each predicted step its own
-margin, the model's open-loop error at that depth (:meth:`calibrate_depth`).
+Options (docs/ALGORITHMS.md): ``lookahead_calibration = "horizon"`` (the default since the fifth
+recommended configuration) gives each predicted step its own margin, the model's open-loop error at that
+depth (:meth:`calibrate_depth`); ``lookahead_plan = "backup"`` (off by default) checks the action followed
+by the best of itself held and constant backup actions (:func:`backup_actions`) instead of the action held
+(:meth:`planned`); ``lookahead_escape = "proposal-inside"`` (off by default) executes the policy's proposal
+where the search finds nothing safe and the current state already violates the spec (:meth:`_escape`).
 
 What the update learns from (``lookahead_credit``). By default (``"proposal"``) the rollout keeps the
 policy's own sample ``a`` with ``log pi_old(a | s)`` beside the executed ``a'`` (``RolloutBuffer.proposals``):
@@ -74,11 +76,9 @@ from s3formal.rl.lookahead import FilterStats, Predict, predict_horizon
 from s3formal.rl.motion import horizon_layouts
 from s3formal.rl.qp import min_norm_point
 
-__all__ = ["ESCAPES", "PLANS", "SafetyLayer", "backup_actions"]
+__all__ = ["PLANS", "SafetyLayer", "backup_actions"]
 
 PLANS = ("hold", "backup")  # lookahead_plan: what follows the checked action over the horizon
-# lookahead_escape: what the layer executes where no action it tries is predicted safe
-ESCAPES = ("least-violation", "proposal-inside")
 
 
 def backup_actions(low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
