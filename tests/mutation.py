@@ -58,6 +58,7 @@ LAYER = (
         "tests/rl/test_layer_plan.py",
         "tests/rl/test_layer_depth.py",
         "tests/rl/test_layer_buffer.py",
+        "tests/rl/test_layer_escape.py",
     ),
     *RL,
 )
@@ -498,7 +499,7 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "layer/margin-counts-autoreset",
         "rl/safety_layer.py",
-        "err = err[valid.reshape(-1) & torch.isfinite(err)]",
+        "err = err[keep & torch.isfinite(err)]",
         "err = err[torch.isfinite(err)]",
         LAYER,
     ),
@@ -652,6 +653,27 @@ MUTANTS: tuple[Mutant, ...] = (
         "rl/config.py",
         "if (defaults or 4) < 5 and layer and unset:",
         "if False:",
+        LAYER,
+    ),
+    _m(
+        "layer/jacobian-copy-zero-only",
+        "rl/safety_layer.py",
+        "own = worst.diagonal(dim1=0, dim2=2)  # (K, C): column c of copy c",
+        "own = worst[0]",
+        LAYER,
+    ),
+    _m(
+        "layer/predicts-on-live-weights",
+        "rl/train.py",
+        "predict = signal.predict_frozen if signal is not None else None",
+        "predict = signal.predict if signal is not None else None",
+        LAYER,
+    ),
+    _m(
+        "escape/proposal-outside-too",
+        "rl/safety_layer.py",
+        "best = torch.where(inside & ~ok.any(1), 1, best)",
+        "best = torch.where(~ok.any(1), 1, best)",
         LAYER,
     ),
     _m(
