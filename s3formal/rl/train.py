@@ -400,7 +400,11 @@ def load_policy(out: str | os.PathLike[str]) -> tuple[Algorithm, RunningNorm]:
     state = run_dir.load_checkpoint()
     meta = run_dir.meta() if run_dir.config_json.is_file() else {}
     ran, defaults = meta.get("lookahead"), meta.get("defaults")
-    record = TrainConfig.from_record(state["config"], ran=ran, defaults=defaults)
+    config = state["config"]
+    spec = meta.get("config", {}).get("spec")
+    if isinstance(spec, str):  # config.json's path, relative to the run: valid wherever the run has moved
+        config = {**config, "spec": spec}
+    record = TrainConfig.from_record(config, ran=ran, defaults=defaults)
     cfg = resolve(record)
     import gymnasium as gym
 

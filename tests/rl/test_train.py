@@ -365,3 +365,28 @@ def test_a_stop_request_ends_training_with_a_checkpoint(tmp_path: Path) -> None:
     assert int(state["update"]) == 3
     again = train(cfg, resume=True)
     assert not again.stopped and again.start_update == 3 and again.updates == again.total_updates
+
+
+def test_a_moved_run_loads_its_policy_from_its_portable_spec_path(tmp_path: Path) -> None:
+    """The checkpoint records the spec's path as it was on the machine that trained; config.json records it
+    relative to the run. A run moved with its spec (a committed sweep trial on another checkout) loads its
+    policy from config.json's path, not the checkpoint's stale one."""
+    import shutil
+
+    first = tmp_path / "first"
+    (first / "specs").mkdir(parents=True)
+    shutil.copy(Path(__file__).resolve().parents[2] / "specs" / "point1d.s3", first / "specs" / "point1d.s3")
+    cfg = TrainConfig(
+        env_id="s3formal/Point1D-v0",
+        spec=str(first / "specs" / "point1d.s3"),
+        method="ppo",
+        num_envs=1,
+        num_steps=16,
+        total_steps=16,
+        out=str(first / "run"),
+    )
+    train(cfg)
+    moved = tmp_path / "moved"
+    shutil.move(str(first), str(moved))
+    algo, _ = load_policy(moved / "run")
+    assert algo.spec is not None
