@@ -104,11 +104,20 @@ class RunDir:
         import torch
 
         state: dict[str, Any] = torch.load(self.checkpoint, weights_only=True)
+        cfg = state.get("config")
+        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):  # saved relative to the run
+            cfg["spec"] = os.path.normpath(os.path.join(self.path.resolve(), cfg["spec"]))
         return state
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
-        """Atomically: ``torch.save`` to a temporary file in the same directory, then ``os.replace``."""
+        """Atomically: ``torch.save`` to a temporary file in the same directory, then ``os.replace``. The
+        configuration's spec is saved relative to the run, as in ``config.json`` (:meth:`start`), so that
+        a checkpoint names no path of the machine that wrote it; :meth:`load_checkpoint` resolves it."""
         import torch
+
+        cfg = state.get("config")
+        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
+            state = {**state, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}
 
         fd, tmp = tempfile.mkstemp(prefix=CHECKPOINT + ".", suffix=".tmp", dir=self.path)
         os.close(fd)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -368,9 +369,9 @@ def test_a_stop_request_ends_training_with_a_checkpoint(tmp_path: Path) -> None:
 
 
 def test_a_moved_run_loads_its_policy_from_its_portable_spec_path(tmp_path: Path) -> None:
-    """The checkpoint records the spec's path as it was on the machine that trained; config.json records it
-    relative to the run. A run moved with its spec (a committed sweep trial on another checkout) loads its
-    policy from config.json's path, not the checkpoint's stale one."""
+    """config.json and the checkpoint both record the spec relative to the run, never as an absolute path of
+    the machine that trained. A run moved with its spec (a committed sweep trial on another checkout) loads
+    its policy, from config.json's path or, without config.json, from the checkpoint's own."""
     import shutil
 
     first = tmp_path / "first"
@@ -388,5 +389,11 @@ def test_a_moved_run_loads_its_policy_from_its_portable_spec_path(tmp_path: Path
     train(cfg)
     moved = tmp_path / "moved"
     shutil.move(str(first), str(moved))
+    algo, _ = load_policy(moved / "run")
+    assert algo.spec is not None
+    raw = torch.load(moved / "run" / "checkpoint.pt", weights_only=True)
+    assert raw["config"]["spec"] == os.path.join("..", "specs", "point1d.s3")
+    assert str(tmp_path) not in json.dumps(raw["config"]["spec"])
+    (moved / "run" / "config.json").unlink()
     algo, _ = load_policy(moved / "run")
     assert algo.spec is not None
