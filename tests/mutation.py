@@ -621,6 +621,13 @@ MUTANTS: tuple[Mutant, ...] = (
         (("tests/experiments/test_experiment_runner.py",), ("tests/rl", "tests/cli")),
     ),
     _m(
+        "checkpoint/spec-absolute",
+        "rl/rundir.py",
+        'state = {**state, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}',
+        "pass",
+        (("tests/rl/test_train.py",),),
+    ),
+    _m(
         "layer/intervention-unclipped",
         "rl/system3.py",
         "gap = torch.clamp(executed, low, high) - torch.clamp(proposal, low, high)",
