@@ -13,8 +13,9 @@ training episode). Then:
 * **per agent** (Point, Car, Doggo x static, static+moving): the same, over the envs of that cell.
 
 Everything is written into ``SWEEP/report/``: ``main_table.md`` / ``.csv``, ``per_agent.md`` / ``.csv``,
-``per_env.csv``, ``summary.png`` (the main table's three columns as bars), ``curves_<env>.png`` (return
-and cumulative violations during training, mean +- std across seeds).
+``per_env.md`` / ``.csv`` (each method on each env: return, normalised return, satisfaction, training
+violations, means over the seeds), ``summary.png`` (the main table's three columns as bars),
+``curves_<env>.png`` (return and cumulative violations during training, mean +- std across seeds).
 """
 
 from __future__ import annotations
@@ -347,6 +348,29 @@ def _agent_markdown(rows: list[dict[str, Any]], name: str) -> str:
     )
 
 
+def _env_markdown(rows: list[dict[str, Any]], baseline: str | None, name: str) -> str:
+    """Methods x envs; each cell the means over the seeds of the test return (normalised by the baseline's),
+    the test satisfaction and the training violations."""
+    envs = _ordered([r["env"] for r in rows])
+    cells: dict[str, dict[str, str]] = defaultdict(dict)
+    for r in rows:
+        nr = r["normalised_return_mean"]
+        ret = f"{r['return_mean']:.2f}" + (f" ({nr:.2f})" if math.isfinite(nr) else "")
+        sat = f"{r['satisfaction_mean']:.3f}" if math.isfinite(r["satisfaction_mean"]) else "n/a"
+        tv = r["training_violations_mean"]
+        tv_text = "" if not math.isfinite(tv) else f", {tv:.1f}" if tv < 10 else f", {tv:,.0f}"
+        cells[r["method"]][r["env"]] = f"{ret}, {sat}{tv_text}"
+    body = [
+        [f"{m} ({max(r['seeds'] for r in rows if r['method'] == m)})"] + [cells[m].get(e, "–") for e in envs]
+        for m in cells
+    ]
+    return (
+        f"# {name}: per env\n\nEach cell: test return (normalised by {baseline or 'no baseline'}'s mean "
+        "return on the env), test satisfaction and training violations, each the mean over the seeds (their "
+        "number after the method).\n\n" + to_markdown(["method (seeds)", *envs], body)
+    )
+
+
 def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, Any]:
     """Write the tables (Markdown, CSV) and plots of ``sweep`` into ``sweep/report``; what was written."""
     root = Path(sweep)
@@ -374,6 +398,7 @@ def aggregate(sweep: str | os.PathLike[str], plots: bool = True) -> dict[str, An
     for fname, text in (
         ("main_table.md", _main_markdown(main, baseline, name, _coverage_text(trials, baseline))),
         ("per_agent.md", _agent_markdown(agents, name)),
+        ("per_env.md", _env_markdown(envs, baseline, name)),
     ):
         (report / fname).write_text(text, encoding="utf-8")
         written.append(str(report / fname))

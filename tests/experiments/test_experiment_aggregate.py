@@ -136,6 +136,13 @@ def test_aggregate_writes_tables_and_plots(tmp_path: Path) -> None:
     agent_md = (report / "per_agent.md").read_text(encoding="utf-8")
     assert "Point static+moving" in agent_md and "0.70 ± 0.30 / 0.85 ± 0.15" in agent_md
     assert (report / "per_env.csv").is_file()
+    env_md = (report / "per_env.md").read_text(encoding="utf-8")
+    # system3 on PointGoal1: return (12 + 6) / 2 = 9 over ppo's 15 = 0.60, satisfaction 0.85, training
+    # violations (3 + 4) / 2 = 3.5; on PointGoal1Moving 3.5 over 5 = 0.70, 0.85, (5 + 0) / 2 = 2.5; ppo
+    # on PointGoal1: violations (6 + 1) / 2 = 3.5
+    assert "| method (seeds) | PointGoal1 | PointGoal1Moving |" in env_md
+    assert "| system3 (2) | 9.00 (0.60), 0.850, 3.5 | 3.50 (0.70), 0.850, 2.5 |" in env_md
+    assert "| ppo (2) | 15.00 (1.00), 0.550, 3.5 | 5.00 (1.00), 0.750, 4.0 |" in env_md
     for name in ("curves_PointGoal1", "curves_PointGoal1Moving", "summary"):
         png = report / f"{name}.png"
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and str(png) in out["files"]
