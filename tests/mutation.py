@@ -616,14 +616,14 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "experiments/spec-absolute-in-records",
         "rl/rundir.py",
-        'meta = {**meta, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}',
+        'meta = {**meta, "config": self._spec_portable(meta["config"])}',
         "pass",
         (("tests/experiments/test_experiment_runner.py",), ("tests/rl", "tests/cli")),
     ),
     _m(
         "checkpoint/spec-absolute",
         "rl/rundir.py",
-        'state = {**state, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}',
+        'state = {**state, "config": self._spec_portable(state["config"])}',
         "pass",
         (("tests/rl/test_train.py",),),
     ),

@@ -67,10 +67,21 @@ class RunDir:
         if not self.config_json.is_file():
             raise ConfigError(f"out: {self.path} holds no run (no config.json)")
         meta: dict[str, Any] = json.loads(self.config_json.read_text(encoding="utf-8"))
-        cfg = meta.get("config")
-        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
-            cfg["spec"] = os.path.normpath(os.path.join(self.path.resolve(), cfg["spec"]))
+        if "config" in meta:
+            meta["config"] = self._spec_resolved(meta["config"])
         return meta
+
+    def _spec_portable(self, cfg: Any) -> Any:
+        """A configuration (dict) with its spec's path made relative to the run (:func:`portable_path`)."""
+        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
+            return {**cfg, "spec": portable_path(cfg["spec"], self.path)}
+        return cfg
+
+    def _spec_resolved(self, cfg: Any) -> Any:
+        """The inverse of :meth:`_spec_portable`: the spec's path absolute (an absolute one is kept)."""
+        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
+            return {**cfg, "spec": os.path.normpath(os.path.join(self.path.resolve(), cfg["spec"]))}
+        return cfg
 
     def relocate_spec(self, spec: str | os.PathLike[str]) -> None:
         """Record ``spec`` as the run's spec in ``config.json`` (written atomically), where a resumed run was
@@ -88,9 +99,8 @@ class RunDir:
     def start(self, meta: dict[str, Any]) -> None:
         """A new run: ``config.json`` and the CSV header."""
         self.path.mkdir(parents=True, exist_ok=True)
-        cfg = meta.get("config")
-        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
-            meta = {**meta, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}
+        if "config" in meta:
+            meta = {**meta, "config": self._spec_portable(meta["config"])}
         self.config_json.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         with open(self.metrics, "w", newline="", encoding="utf-8") as f:
             csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)
@@ -104,9 +114,8 @@ class RunDir:
         import torch
 
         state: dict[str, Any] = torch.load(self.checkpoint, weights_only=True)
-        cfg = state.get("config")
-        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):  # saved relative to the run
-            cfg["spec"] = os.path.normpath(os.path.join(self.path.resolve(), cfg["spec"]))
+        if "config" in state:  # saved relative to the run (save_checkpoint)
+            state["config"] = self._spec_resolved(state["config"])
         return state
 
     def save_checkpoint(self, state: dict[str, Any]) -> None:
@@ -115,10 +124,8 @@ class RunDir:
         a checkpoint names no path of the machine that wrote it; :meth:`load_checkpoint` resolves it."""
         import torch
 
-        cfg = state.get("config")
-        if isinstance(cfg, dict) and isinstance(cfg.get("spec"), str):
-            state = {**state, "config": {**cfg, "spec": portable_path(cfg["spec"], self.path)}}
-
+        if "config" in state:
+            state = {**state, "config": self._spec_portable(state["config"])}
         fd, tmp = tempfile.mkstemp(prefix=CHECKPOINT + ".", suffix=".tmp", dir=self.path)
         os.close(fd)
         try:
