@@ -195,6 +195,9 @@ class TrainConfig:
     # (1 - satisfaction_target) / intervention_budget of a predicted violation in the rate (None:
     # DEFAULT_INTERVENTION_BUDGET, or the violations' budget where that is larger; see correction_weight)
     intervention_budget: float | None = None
+    # System III with a filter whose update credits the proposals: the weight kappa of a term pulling the
+    # policy's mean towards the executed action at the corrected steps (system3.py, step 5); None: off (0)
+    correction_imitation: float | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
     # run control
@@ -320,5 +323,6 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
         "lookahead_buffer",
         "intervention_cost",
         "intervention_budget",
+        "correction_imitation",
     }
     return frozenset(inert | {"lookahead_samples", "lookahead_credit"} if cfg.lookahead == "off" else inert)

@@ -109,6 +109,10 @@ FIELD_HELP: dict[str, str] = {
         "system3 with intervention_cost: the corrections' rate the multiplier allows; each weighs "
         "(1 - satisfaction_target) / budget of a violation (null: 0.1, or 1 - satisfaction_target if larger)"
     ),
+    "correction_imitation": (
+        "system3 with a filter crediting the proposals: weight of a term pulling the policy's mean towards "
+        "the executed action at the corrected steps (null: off)"
+    ),
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",
     "threads": "torch threads for the run (0: torch's default)",

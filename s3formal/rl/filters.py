@@ -55,6 +55,7 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
     for name in (
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
         "lookahead_calibration", "lookahead_buffer", "lookahead_escape", "intervention_budget",
+        "correction_imitation",
     ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(

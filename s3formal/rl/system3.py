@@ -55,9 +55,22 @@ update (``base``), per rollout:
    detached weights), so the constraint never teaches the model to predict safe states; only ``L_model``
    trains it.
 
+5. Optionally (``correction_imitation = kappa > 0``, with a filter whose update credits the proposals), the
+   filter's corrections are taught to the policy instead of, or besides, being priced: every minibatch adds
+   ``kappa * L_imitate``, the negative log-likelihood of the executed (corrected) action under the policy's
+   Gaussian with its deviation held fixed, at the corrected steps only (``d_t > 0`` as above; 0 elsewhere),
+   averaged over the minibatch's rows:
+
+       L_imitate = E_t[ 1{d_t > 0} * 1/2 || (clip(a'_t) - mu_theta(s_t)) / sg(sigma_theta(s_t)) ||^2 ]
+
+   (``sg``: no gradient; ``Discrete`` actions: ``-log pi_theta(a'_t | s_t)`` at the replaced steps). It pulls
+   the proposal's mean towards what the layer would execute, so that the layer has less to correct; it
+   is outside PPO's clipped ratio, like the model's and the constraint's terms.
+
 Logged: ``model/mse`` (before the update, on the rollout), ``model/spec_disagreement`` (the rate at which the
 spec's truth on the predicted and on the real next state differ), ``reward/constraint_mean`` and, with the
-adaptive objective, ``constraint/predicted_violation_rate`` and ``train/lagrange_multiplier``.
+adaptive objective, ``constraint/predicted_violation_rate`` and ``train/lagrange_multiplier``; with
+``correction_imitation``, ``loss/imitation`` (the last minibatch's ``L_imitate``).
 """
 
 from __future__ import annotations
@@ -81,6 +94,7 @@ from s3formal.rl.buffer import RolloutBuffer
 from s3formal.rl.config import TrainConfig, correction_weight
 from s3formal.rl.constraint import stack_objects
 from s3formal.rl.constraint_signal import ConstraintSignal, SignalLoss
+from s3formal.rl.imitation import CorrectionImitation
 from s3formal.rl.model import ForwardModel, merge_moments
 
 __all__ = ["System3"]
@@ -166,7 +180,14 @@ class System3(Algorithm):
         ones count 1 where the filter replaced the proposal. None where it does not act: without the
         adaptive objective, without kept proposals (no filter, or the executed action's credit) or with
         ``intervention_cost = false``."""
-        if not self.adaptive or buf.proposals is None or self.cfg.intervention_cost is False:
+        if not self.adaptive or self.cfg.intervention_cost is False:
+            return None
+        return self.correction_sizes(buf)
+
+    def correction_sizes(self, buf: RolloutBuffer) -> torch.Tensor | None:
+        """``(T, N)``: the sizes :meth:`interventions` counts, wherever the collection kept the proposals
+        (None where it did not)."""
+        if buf.proposals is None:
             return None
         space = self.action_space
         if isinstance(space, gym.spaces.Box):
@@ -195,7 +216,9 @@ class System3(Algorithm):
         with the constraint term weighted ``lambda / (1 + lambda)``."""
         base_update = a2c.a2c_update if self.cfg.base == "a2c" else ppo.ppo_update
         if not self.adaptive:
-            return base_update(self, buf, standardised_advantages(self.cfg, buf), self.minibatch_loss())
+            return base_update(
+                self, buf, standardised_advantages(self.cfg, buf), self.minibatch_loss(buf)
+            )
         lam = (
             self.multiplier.value
             if self.violation_rate is None
@@ -203,15 +226,31 @@ class System3(Algorithm):
         )
         self.term_scale = lam / (1.0 + lam)
         scale = self.cost_scale(buf)
-        stats = base_update(self, buf, lagrangian_advantage(self, buf, lam, scale), self.minibatch_loss())
+        stats = base_update(self, buf, lagrangian_advantage(self, buf, lam, scale), self.minibatch_loss(buf))
         stats["train/lagrange_multiplier"] = lam
         stats["train/cost_advantage_scale"] = scale
         return stats
 
-    def minibatch_loss(self) -> SignalLoss:
-        """``w L_constraint + beta L_model`` per minibatch, ``w = constraint_weight * term_scale``."""
+    def minibatch_loss(self, buf: RolloutBuffer | None = None) -> SignalLoss | CorrectionImitation:
+        """``w L_constraint + beta L_model`` per minibatch, ``w = constraint_weight * term_scale``, plus
+        ``kappa L_imitate`` on ``buf``'s corrected steps where ``correction_imitation = kappa > 0``."""
         assert self.cfg.constraint_weight is not None  # resolved
-        return self.signal.minibatch_loss(self.cfg.constraint_weight * self.term_scale)
+        loss = self.signal.minibatch_loss(self.cfg.constraint_weight * self.term_scale)
+        kappa = self.cfg.correction_imitation
+        size = None if buf is None or not kappa else self.correction_sizes(buf)
+        if size is None:
+            return loss
+        return CorrectionImitation(loss, float(kappa), self.imitation_target(buf), size.reshape(-1) > 0)
+
+    def imitation_target(self, buf: RolloutBuffer) -> torch.Tensor:
+        """``(T * N, ...)``: the executed actions, clipped to the action box (as the env clips them)."""
+        executed = buf.flat("actions")
+        space = self.action_space
+        if isinstance(space, gym.spaces.Box):
+            low = torch.as_tensor(space.low, dtype=executed.dtype).reshape(-1)
+            high = torch.as_tensor(space.high, dtype=executed.dtype).reshape(-1)
+            return torch.clamp(executed.reshape(executed.shape[0], -1), low, high).reshape(executed.shape)
+        return executed
 
     def cost_scale(self, buf: RolloutBuffer) -> float:
         """The standard deviation of the cost advantages over the whole run so far (this rollout merged in,

@@ -139,6 +139,7 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
             raise ConfigError("lookahead_credit: acts on a look-ahead filter only, not lookahead = 'off'")
     _check_intervention_cost(out)
     _check_intervention_budget(out)
+    _check_correction_imitation(out)
     calibration_set = _layer_choice(out, "lookahead_calibration", ("one-step", "horizon"))
     if calibration_set and out.lookahead_margin is not None:
         raise ConfigError(
@@ -226,15 +227,20 @@ def _check_intervention_cost(out: TrainConfig) -> None:
             f"multiplier), not method = {out.method!r} with constraint_objective = "
             f"{out.constraint_objective!r}"
         )
+    _proposals_kept(out, "intervention_cost", "counts a look-ahead filter's interventions")
+
+
+def _proposals_kept(out: TrainConfig, name: str, what: str) -> None:
+    """Refuse ``name`` (which ``what``) unless a model filter runs and the update credits the policy's
+    proposals, so that the collection keeps them beside the executed actions."""
     if out.lookahead not in MODEL_LOOKAHEADS:
         raise ConfigError(
-            "intervention_cost: counts a look-ahead filter's interventions (lookahead = 'project', 'auto' "
-            f"or 'model'), not lookahead = {out.lookahead!r}"
+            f"{name}: {what} (lookahead = 'project', 'auto' or 'model'), not lookahead = {out.lookahead!r}"
         )
     credit = out.lookahead_credit or ("executed" if out.lookahead == "model" else "proposal")
     if credit != "proposal":
         raise ConfigError(
-            "intervention_cost: needs the update to credit the policy's proposals (lookahead_credit = "
+            f"{name}: needs the update to credit the policy's proposals (lookahead_credit = "
             f"'proposal'), which it does not with lookahead = {out.lookahead!r} and lookahead_credit = "
             f"{out.lookahead_credit!r}"
         )
@@ -264,6 +270,23 @@ def _check_intervention_budget(out: TrainConfig) -> None:
         _check_intervention_cost(TrainConfig.from_dict({**out.to_dict(), "intervention_cost": True}))
     except ConfigError as err:
         raise ConfigError(f"intervention_budget: {err}") from None
+
+
+def _check_correction_imitation(out: TrainConfig) -> None:
+    """``correction_imitation``: a number >= 0, set only where the corrections are known to the update:
+    System III with a model filter whose update credits the policy's proposals (either objective)."""
+    v = out.correction_imitation
+    if v is None:
+        return
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        raise ConfigError(f"correction_imitation: must be a number >= 0 (null: off), got {v!r}")
+    if out.method != "system3":
+        raise ConfigError(
+            f"correction_imitation: teaches System III's policy its filter's corrections, not method = "
+            f"{out.method!r}'s"
+        )
+    _proposals_kept(out, "correction_imitation", "teaches a look-ahead filter's corrections")
+    out.correction_imitation = float(v)
 
 
 def _check_upper_bound(out: TrainConfig) -> None:

@@ -208,6 +208,7 @@ def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
     model_settings = {
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "lookahead_escape",
         "lookahead_calibration", "lookahead_buffer", "intervention_cost", "intervention_budget",
+        "correction_imitation",
     }
     assert inert("off") == model_settings | {"lookahead_samples", "lookahead_credit"}
     assert inert("project") == inert("auto") == {"lookahead_samples"}
