@@ -282,8 +282,8 @@ def _check_correction_imitation(out: TrainConfig) -> None:
         raise ConfigError(f"correction_imitation: must be a number >= 0 (null: off), got {v!r}")
     if out.method != "system3":
         raise ConfigError(
-            f"correction_imitation: teaches System III's policy its filter's corrections, not method = "
-            f"{out.method!r}'s"
+            "correction_imitation: acts on System III only (it teaches the policy its filter's corrections), "
+            f"not method = {out.method!r}"
         )
     _proposals_kept(out, "correction_imitation", "teaches a look-ahead filter's corrections")
     out.correction_imitation = float(v)

@@ -92,7 +92,7 @@ def test_off_by_default_and_the_update_records_the_term_only_when_set(tmp_path: 
         ({"correction_imitation": -1.0}, "must be a number >= 0"),
         ({"correction_imitation": True}, "must be a number >= 0"),
         ({"correction_imitation": float("nan")}, "must be a number >= 0"),
-        ({"method": "ppo-lag"}, "teaches System III's policy"),
+        ({"method": "ppo-lag"}, "acts on System III only"),
         ({"lookahead": "off"}, "teaches a look-ahead filter's corrections"),
         ({"lookahead": "model"}, "needs the update to credit the policy's proposals"),
         ({"lookahead_credit": "executed"}, "needs the update to credit the policy's proposals"),
