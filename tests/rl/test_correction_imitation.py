@@ -4,6 +4,7 @@ policy's mean is pulled towards the executed action,
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -112,3 +113,21 @@ def test_on_discrete_actions_auto_runs_no_layer_and_refuses_it(tmp_path: Path) -
     with pytest.raises(ConfigError, match="^correction_imitation: lookahead = 'auto' runs no filter"):
         train(TrainConfig(out=str(tmp_path), num_envs=2, num_steps=16, total_steps=32,
                           correction_imitation=1.0, **BANDIT))  # type: ignore[arg-type]
+
+
+def test_a_taught_policy_needs_fewer_corrections(tmp_path: Path) -> None:
+    """Learning, on Point1D (the reward grows with x, the spec keeps x <= 0.6): with the
+    corrections neither priced nor taught, the policy keeps proposing what the layer must correct (about
+    70% of the steps by the end of 8,192 steps); taught (``kappa = 1``), it proposes what the layer would
+    execute, and the layer corrects far fewer of its proposals (about 40%)."""
+
+    def late_override_rate(kappa: float | None) -> float:
+        out = tmp_path / f"k{kappa}"
+        train(TrainConfig(env_id="s3formal/Point1D-v0", spec=POINT1D, method="system3", total_steps=8192,
+                          out=str(out), seed=0, intervention_cost=False, correction_imitation=kappa))
+        rows = [json.loads(line) for line in (out / "updates.jsonl").read_text().splitlines()]
+        return sum(r["lookahead/override_rate"] for r in rows[-4:]) / 4
+
+    untaught, taught = late_override_rate(None), late_override_rate(1.0)
+    assert untaught > 0.5
+    assert taught < 0.8 * untaught
