@@ -63,6 +63,7 @@ LAYER = (
     ),
     *RL,
 )
+ROLLOUT = (("tests/rl/test_rollout.py",), *LAYER)
 
 
 @dataclass(frozen=True)
@@ -701,8 +702,8 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "layer/predicts-on-live-weights",
         "rl/train.py",
-        "predict = signal.predict_frozen if signal is not None else None",
-        "predict = signal.predict if signal is not None else None",
+        "predict, model = (signal.predict_frozen, signal.model) if signal is not None else (None, None)",
+        "predict, model = (signal.predict, signal.model) if signal is not None else (None, None)",
         LAYER,
     ),
     _m(
@@ -746,6 +747,76 @@ MUTANTS: tuple[Mutant, ...] = (
         "best = rho.amin(-1).argmax(1)",
         "best = rho.amin(-1).argmin(1)",
         LAYER,
+    ),
+    _m(
+        "rollout/normaliser-never-clips",
+        "rl/rollout.py",
+        "return out, ((np.abs(z) <= nrm.clip) / scale).astype(np.float32)",
+        "return out, (1.0 / scale).astype(np.float32)",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/action-never-clips",
+        "rl/rollout.py",
+        "inside = ((act >= low) & (act <= high)).astype(np.float32)",
+        "inside = np.ones_like(act)",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/continuation-always-held",
+        "rl/rollout.py",
+        "(1.0 if h == 0 else keep[:, None, None])",
+        "1.0",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/relu-not-on-tangent",
+        "rl/rollout.py",
+        "dx = (dx.reshape(k, a_dim, -1) * on[:, None, :]).reshape(k * a_dim, -1)",
+        "pass",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/tangent-not-accumulated",
+        "rl/rollout.py",
+        "tangent = tangent + d_std * dx.reshape(k, a_dim, -1)",
+        "tangent = d_std * dx.reshape(k, a_dim, -1)",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/state-not-in-tangent",
+        "rl/rollout.py",
+        "d_state = np.zeros_like(tangent) if d_inp is None else d_inp[:, None, :] * tangent",
+        "d_state = np.zeros_like(tangent)",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/delta-mean-dropped",
+        "rl/rollout.py",
+        "s = (s + d_mean) + d_std * x",
+        "s = s + d_std * x",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/not-given-to-the-layer",
+        "rl/filters.py",
+        "rollout = FrozenRollout.of(model, obs_norm) if model is not None else None",
+        "rollout = None",
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/jacobian-last-step-only",
+        "rl/safety_layer.py",
+        'g = torch.einsum("hckd,hkad->kca", ds, tangent.to(torch.float64))  # (K, C, A)',
+        'g = torch.einsum("ckd,kad->kca", ds[-1], tangent[-1].to(torch.float64))  # (K, C, A)',
+        ROLLOUT,
+    ),
+    _m(
+        "rollout/jacobian-copy-zero-only",
+        "rl/safety_layer.py",
+        "own = worst.diagonal(dim1=0, dim2=2)  # (K, C): constraint c read on its own copy c",
+        "own = worst[0]",
+        ROLLOUT,
     ),
     _m(
         "model/moments-cross-term-dropped",

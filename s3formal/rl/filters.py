@@ -33,6 +33,8 @@ from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl.base import ActionSelector
 from s3formal.rl.config import TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
+from s3formal.rl.model import ForwardModel
+from s3formal.rl.rollout import FrozenRollout
 from s3formal.rl.safety_layer import SafetyLayer
 
 __all__ = [
@@ -103,11 +105,14 @@ def make_filter(
     action_space: gym.Space,
     obs_norm: Callable[[torch.Tensor], torch.Tensor] | None = None,
     predict: Predict | None = None,
+    model: ForwardModel | None = None,
 ) -> ActionSelector | None:
     """The filter of ``cfg.lookahead`` for ``envs`` (the gymnasium envs the run acts in), with its ``credit``
     (``cfg.lookahead_credit``, else :data:`DEFAULT_CREDIT`); ``obs_norm``: the run's observation normaliser
     (a multi-step model look-ahead feeds its predictions through it); ``predict``: System III's forward
-    model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which ``"model"`` and ``"project"`` need."""
+    model ``f(raw, norm, a)`` (``ConstraintSignal.predict``), which ``"model"`` and ``"project"`` need;
+    ``model``: the :class:`ForwardModel` that ``predict`` runs frozen, for the safety layer's rollouts
+    without autograd (rollout.py; None: through ``predict``, with autograd)."""
     mode = effective_lookahead(cfg, action_space)
     if mode == "off":
         return None
@@ -122,7 +127,10 @@ def make_filter(
             look = ModelLookahead(spec, predict, horizon, obs_norm, motion=cfg.lookahead_motion)
             selector = CandidateFilter(look, action_space, cfg.lookahead_samples)
         elif mode == "project":
-            layer = SafetyLayer(spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion)
+            rollout = FrozenRollout.of(model, obs_norm) if model is not None else None
+            layer = SafetyLayer(
+                spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion, rollout=rollout
+            )
             if cfg.lookahead_margin is not None:  # a margin set in the configuration stays as set
                 layer.eps = layer.min_eps = float(cfg.lookahead_margin)
                 layer.calibrated = False

@@ -32,6 +32,10 @@ violation over the horizon, which leaves a hazard soonest. What is still unsafe 
 for hundreds of steps without the search: the single projection from its saturated proposal kept flipping
 between box corners.)
 
+With System III's own model the rounds' predictions and their derivatives in the action run without autograd
+(:class:`~s3formal.rl.rollout.FrozenRollout`: the same function in numpy, with forward-mode tangents,
+and one backward pass through the spec alone).
+
 The margin is calibrated on the model's record (``calibrate``, called by System III after each rollout):
 ``q`` is the ``satisfaction_target`` quantile of the model's one-step error in the spec's margin,
 ``|rho(f(s_t, a_t)) - rho(s_{t+1})|``, over the rollout's transitions. Actions count as safe when every
@@ -75,6 +79,7 @@ from s3formal.eval.inputs import Batch, take_batch, take_layouts
 from s3formal.rl.lookahead import FilterStats, Predict, predict_horizon
 from s3formal.rl.motion import horizon_layouts
 from s3formal.rl.qp import min_norm_point
+from s3formal.rl.rollout import FrozenRollout
 
 __all__ = ["PLANS", "SafetyLayer", "backup_actions"]
 
@@ -116,6 +121,7 @@ class SafetyLayer:
         iters: int = 5,
         eps: float = 1e-3,
         motion: str = "constant-velocity",
+        rollout: FrozenRollout | None = None,
     ) -> None:
         if not isinstance(action_space, gym.spaces.Box):
             raise ConfigError(
@@ -123,6 +129,9 @@ class SafetyLayer:
             )
         self.spec, self.predict, self.horizon = spec, predict, max(int(horizon), 1)
         self.normalise = normalise if normalise is not None else (lambda x: x)
+        # ``predict`` fed back through ``normalise`` over the horizon without autograd, with its tangents in
+        # the action (rollout.py): the same function, given where ``predict`` is System III's frozen model
+        self.rollout = rollout
         self.low = torch.as_tensor(action_space.low, dtype=torch.float32).reshape(-1)
         self.high = torch.as_tensor(action_space.high, dtype=torch.float32).reshape(-1)
         self.iters, self.eps = int(iters), float(eps)
@@ -283,10 +292,20 @@ class SafetyLayer:
     ) -> torch.Tensor:
         """``(M, H, C)``: each constraint's margin on each predicted state of the ``M`` rows (``raw``,
         ``norm``, ``actions``: of the envs ``env`` of ``scene``), ``actions`` first and then ``then``
-        (``(M, A)``; None: the actions held), differentiable in both; the ``h``-th state against its env's
-        layout moved on ``h`` steps (motion.py)."""
-        m = raw.shape[0]
-        pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon, then)
+        (``(M, A)``; None: the actions held), differentiable in both where the layer has no rollout (with
+        one, :meth:`_linearise` differentiates); the ``h``-th state against its env's layout moved on ``h``
+        steps (motion.py)."""
+        if self.rollout is not None and not torch.is_grad_enabled():
+            pred = self.rollout.states(raw, norm, actions, self.horizon, then)
+        else:
+            pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon, then)
+        return self._score(pred, scene, env)
+
+    def _score(self, pred: torch.Tensor, scene: Scene, env: torch.Tensor) -> torch.Tensor:
+        """``(M, H, C)``: the constraints' margins of the step-major predictions ``pred`` ``(H * M, D)`` of
+        the rows of the envs ``env`` ``(M,)``, each step against its env's layout (moved on ``h`` steps
+        where the scene moves), less the depth's margin (lookahead_calibration ``"horizon"``)."""
+        m = env.shape[0]
         rows = env.repeat(self.horizon)  # step-major: row h * M + i is row i's (h + 1)-th state
         if scene.per_step:
             rows = rows + torch.arange(self.horizon).repeat_interleave(m) * scene.n_env
@@ -506,6 +525,8 @@ class SafetyLayer:
         c = len(self.spec.spec.constraints)
         if c == 0:
             return torch.empty(k, 0, dtype=self.spec.dtype), lambda: torch.zeros(k, 0, b.shape[1])
+        if self.rollout is not None:
+            return self._linearise_rollout(raw, norm, b, scene, env, then, hold)
         copies = b.detach().repeat(c, 1).requires_grad_(True)  # row c * K + k: copy c of b[k]
         cont = None
         if then is not None:
@@ -520,6 +541,39 @@ class SafetyLayer:
         def jacobian() -> torch.Tensor:
             (grad,) = torch.autograd.grad(torch.where(live, own, 0.0).sum(), copies)
             g = grad.reshape(c, k, -1).transpose(0, 1).to(torch.float64)  # (K, C, A)
+            return torch.where(live.unsqueeze(-1), g, 0.0)
+
+        return worst[0].detach(), jacobian
+
+    def _linearise_rollout(
+        self,
+        raw: torch.Tensor,
+        norm: torch.Tensor,
+        b: torch.Tensor,
+        scene: Scene,
+        env: torch.Tensor,
+        then: torch.Tensor | None,
+        hold: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, Callable[[], torch.Tensor]]:
+        """:meth:`_linearise` through :attr:`rollout`: the predicted states ``s_h`` and their tangents
+        ``T_h = d s_h / d b`` come from the model without autograd (rollout.py), the spec's margins are
+        taken on ``C`` copies of the states, and one backward pass through the spec alone gives
+        ``g[k, c] = sum_h (d rho_c / d s_h[k]) T_h[k]`` (the min over the steps routes the gradient to the
+        worst one, as autograd's does through the whole chain)."""
+        k, c, h = b.shape[0], len(self.spec.spec.constraints), self.horizon
+        assert self.rollout is not None
+        pred, tangent = self.rollout.tangents(raw, norm, b, h, then, hold)  # (H * K, D), (H, K, A, D)
+        # step-major over the C * K rows, row copy * K + k: copy `copy` of env row k
+        x = pred.to(self.spec.dtype).reshape(h, 1, k, -1).expand(h, c, k, -1).reshape(h * c * k, -1)
+        x.requires_grad_(True)
+        worst = self._score(x, scene, env.repeat(c)).amin(1).reshape(c, k, c)  # [copy, env, constraint]
+        own = worst.diagonal(dim1=0, dim2=2)  # (K, C): constraint c read on its own copy c
+        live = torch.isfinite(own)
+
+        def jacobian() -> torch.Tensor:
+            (grad,) = torch.autograd.grad(torch.where(live, own, 0.0).sum(), x)
+            ds = grad.reshape(h, c, k, -1).to(torch.float64)  # d rho_c / d s_h of row k, copy c
+            g = torch.einsum("hckd,hkad->kca", ds, tangent.to(torch.float64))  # (K, C, A)
             return torch.where(live.unsqueeze(-1), g, 0.0)
 
         return worst[0].detach(), jacobian

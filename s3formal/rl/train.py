@@ -77,8 +77,8 @@ def attach_filter(algo: Algorithm, envs: list[Any], norm: RunningNorm) -> None:
     from s3formal.rl.filters import make_filter
 
     signal = getattr(algo, "signal", None)  # System III's ConstraintSignal
-    predict = signal.predict_frozen if signal is not None else None
-    algo.set_filter(make_filter(algo.cfg, algo.spec, envs, algo.action_space, norm, predict))
+    predict, model = (signal.predict_frozen, signal.model) if signal is not None else (None, None)
+    algo.set_filter(make_filter(algo.cfg, algo.spec, envs, algo.action_space, norm, predict, model))
 
 
 class EpisodeTracker:

@@ -333,6 +333,8 @@ def test_the_layer_predicts_on_the_models_frozen_weights(tmp_path: Path) -> None
     algo = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
     attach_filter(algo, [env], RunningNorm(2, enabled=False))
     layer = algo.filter
+    # its rollouts without autograd run the same model (tests/rl/test_rollout.py)
+    assert layer.rollout is not None and layer.rollout.model is algo.signal.model  # type: ignore[attr-defined]
     raw = torch.tensor([[0.3, 0.2], [0.5, 0.9]])
     a = torch.tensor([[0.4], [1.0]], requires_grad=True)
     pred = layer.predict(raw, raw, a)  # type: ignore[attr-defined]
