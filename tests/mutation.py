@@ -805,6 +805,13 @@ MUTANTS: tuple[Mutant, ...] = (
         ROLLOUT,
     ),
     _m(
+        "rollout/look-ahead-ignores-it",
+        "rl/lookahead.py",
+        "        if self.rollout is not None:\n            pred = self.rollout.states(",
+        "        if False:\n            pred = self.rollout.states(",
+        ROLLOUT,
+    ),
+    _m(
         "rollout/jacobian-last-step-only",
         "rl/safety_layer.py",
         'g = torch.einsum("hckd,hkad->kca", ds, tangent.to(torch.float64))  # (K, C, A)',

@@ -123,11 +123,12 @@ def make_filter(
         raise ConfigError(f"lookahead: {mode!r} needs System III's forward model (method = system3)")
     else:
         horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])
+        rollout = FrozenRollout.of(model, obs_norm) if model is not None else None
         if mode == "model":
-            look = ModelLookahead(spec, predict, horizon, obs_norm, motion=cfg.lookahead_motion)
+            motion = cfg.lookahead_motion
+            look = ModelLookahead(spec, predict, horizon, obs_norm, motion=motion, rollout=rollout)
             selector = CandidateFilter(look, action_space, cfg.lookahead_samples)
         elif mode == "project":
-            rollout = FrozenRollout.of(model, obs_norm) if model is not None else None
             layer = SafetyLayer(
                 spec, predict, action_space, horizon, obs_norm, motion=cfg.lookahead_motion, rollout=rollout
             )

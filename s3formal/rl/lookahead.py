@@ -55,6 +55,7 @@ from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.eval.inputs import take_layouts
 from s3formal.rl.motion import horizon_layouts
+from s3formal.rl.rollout import FrozenRollout
 
 __all__ = [
     "LOOKAHEAD_MODES",
@@ -108,10 +109,12 @@ class ModelLookahead:
         horizon: int = 1,
         normalise: Callable[[torch.Tensor], torch.Tensor] | None = None,
         motion: str = "constant-velocity",
+        rollout: FrozenRollout | None = None,
     ) -> None:
         self.spec, self.predict, self.horizon = spec, predict, max(int(horizon), 1)
         self.normalise = normalise if normalise is not None else (lambda x: x)
         self.motion = motion
+        self.rollout = rollout  # predict's horizon in numpy (rollout.py), where predict is System III's model
 
     def assess(
         self,
@@ -123,7 +126,10 @@ class ModelLookahead:
         velocity: Mapping[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         # s_{h+1} = f(s_h, a): the candidate held for the whole horizon; one spec call over all of them
-        pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon)
+        if self.rollout is not None:
+            pred = self.rollout.states(raw, norm, actions, self.horizon)
+        else:
+            pred = predict_horizon(self.predict, self.normalise, raw, norm, actions, self.horizon)
         pred = pred.to(self.spec.dtype)
         moving = velocity if self.motion != "static" else None
         objects = take_layouts(*layout_rows(self.spec, layout, moving, env, self.horizon))

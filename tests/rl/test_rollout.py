@@ -144,11 +144,13 @@ def test_supports_only_what_it_computes() -> None:
         FrozenRollout(tanh, norm)
 
 
-def _point_scene() -> tuple[CompiledSpec, torch.Tensor, dict[str, np.ndarray]]:
+def _point_scene(dim: int | None = None) -> tuple[CompiledSpec, torch.Tensor, dict[str, np.ndarray]]:
+    """PointGoal1's spec, 4 states of ``dim`` dimensions (default: the spec's), positions in the first two,
+    and layouts with hazards and a vase near each."""
     spec = CompiledSpec(load_spec(ROOT / "specs" / "point_goal.s3"))
     n = 4
     gen = torch.Generator().manual_seed(3)
-    raw = torch.zeros(n, spec.spec.obs_size)
+    raw = torch.zeros(n, dim or spec.spec.obs_size)
     raw[:, :2] = torch.rand(n, 2, generator=gen) - 0.5
     layout = {
         "hazards": (raw[:, None, :2] + 0.25 * torch.randn(n, 3, 2, generator=gen)).numpy().astype(np.float64),
@@ -207,3 +209,47 @@ def test_the_layers_rounds_on_the_rollout_are_the_rounds_through_autograd() -> N
         assert bool(corrected.any()) and torch.equal(corrected, corrected_fast)
         assert torch.equal(still_slow, still_fast)
         assert torch.allclose(out_fast, out_slow, atol=1e-4), (out_fast, out_slow)
+
+
+def test_the_look_ahead_filter_scores_the_rollouts_states(tmp_path: Path) -> None:
+    """``lookahead = "model"`` on System III's model gets the rollout too: the same verdicts and scores as
+    through torch, on candidates of which some are predicted safe and some not."""
+    from s3formal.rl.config import TrainConfig, resolve
+    from s3formal.rl.lookahead import ModelLookahead
+    from s3formal.rl.train import attach_filter, build_algorithm
+
+    spec, raw, layout = _point_scene(75)  # the env's observation
+    for key in ("hazards", "vases"):  # envs 0 and 1 start inside a keep-out, 2 and 3 far from any
+        layout[key][2:] += 1.5
+    cfg = resolve(
+        TrainConfig(
+            env_id="s3formal/PointGoal1-v0",
+            spec=str(ROOT / "specs" / "point_goal.s3"),
+            method="system3",
+            out=str(tmp_path),
+            lookahead="model",
+        )
+    )
+    env = gym.make(cfg.env_id)
+    algo = build_algorithm(cfg, env.observation_space, env.action_space, spec)
+    norm = RunningNorm(raw.shape[1])
+    attach_filter(algo, [env] * raw.shape[0], norm)
+    look = algo.filter.filter  # type: ignore[attr-defined]
+    assert isinstance(look, ModelLookahead) and look.rollout is not None
+    model = algo.signal.model  # type: ignore[attr-defined]
+    with torch.no_grad():
+        model.delta_std.fill_(0.01)
+    slow = ModelLookahead(spec, model.frozen, look.horizon, norm)
+    env_rows = torch.arange(raw.shape[0]).repeat_interleave(8)
+    cand = torch.rand(env_rows.shape[0], 2, generator=torch.Generator().manual_seed(2)) * 2 - 1
+    rows = raw[env_rows]
+    calls = []
+    states = look.rollout.states
+    look.rollout.states = lambda *a, **k: calls.append(1) or states(*a, **k)  # type: ignore[method-assign]
+    with torch.no_grad():
+        ok_fast, score_fast = look.assess(env_rows, rows, norm(rows), cand, layout)
+    assert calls == [1]  # the filter predicted through the rollout
+    with torch.no_grad():
+        ok_slow, score_slow = slow.assess(env_rows, rows, norm(rows), cand, layout)
+    assert bool(ok_slow.any()) and bool((~ok_slow).any())
+    assert torch.equal(ok_fast, ok_slow) and torch.allclose(score_fast, score_slow, atol=1e-6)
