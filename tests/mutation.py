@@ -423,15 +423,15 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "qp/no-feasibility-check",
         "rl/qp.py",
-        "ok = valid & ((d @ gs.transpose(1, 2)) >= es.unsqueeze(1) - tol).all(-1)  # (K, S)",
+        "ok = valid & ((d @ gs.transpose(0, 2, 1)) >= es[:, None, :] - tol).all(-1)  # (K, S)",
         "ok = valid",
         LAYER,
     ),
     _m(
         "qp/origin-feasible-if-one-row-holds",
         "rl/qp.py",
-        "torch.where((es <= tol).all(1), 0.0, torch.inf)",
-        "torch.where((es <= tol).any(1), 0.0, torch.inf)",
+        "np.where((es <= tol).all(1), 0.0, np.inf)",
+        "np.where((es <= tol).any(1), 0.0, np.inf)",
         LAYER,
     ),
     _m(

@@ -23,6 +23,7 @@ import functools
 import itertools
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 __all__ = ["MinNorm", "min_norm_point"]
@@ -36,55 +37,57 @@ class MinNorm(NamedTuple):
 def min_norm_point(g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9) -> MinNorm:
     """``argmin ||d|| s.t. g d >= e`` per problem; ``g`` is ``(K, R, A)``, ``e`` is ``(K, R)``. The row sets
     of one size are solved in one batch; ties keep the first candidate (the empty set, then the sets in
-    ``itertools.combinations`` order)."""
-    g, e = g.detach().to(torch.float64), e.detach().to(torch.float64)
-    k, r, a = g.shape
-    norm = g.norm(dim=-1)
+    ``itertools.combinations`` order). Computed with numpy in float64 (the layer solves a few small problems
+    on most steps, where torch's cost per operation was most of the time); torch tensors in and out."""
+    g_np = g.detach().to(torch.float64).numpy()
+    e_np = e.detach().to(torch.float64).numpy()
+    k, r, a = g_np.shape
+    norm = np.sqrt(np.square(g_np).sum(-1))
     live = norm > 0
-    scale = torch.where(live, norm, torch.ones_like(norm))
-    gs, es = g / scale.unsqueeze(-1), e / scale  # unit rows: a violation is a distance
-    cands = [torch.zeros(k, 1, a, dtype=torch.float64)]  # (K, M, A), the empty set first: d = 0
-    norms = [torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64).unsqueeze(1)]
+    scale = np.where(live, norm, 1.0)
+    gs, es = g_np / scale[..., None], e_np / scale  # unit rows: a violation is a distance
+    cands = [np.zeros((k, 1, a))]  # (K, M, A), the empty set first: d = 0
+    norms = [np.where((es <= tol).all(1), 0.0, np.inf)[:, None]]
     for size in range(1, min(a, r) + 1):
         sets = _row_sets(r, size)  # (S, size)
         m = sets.shape[0]
-        d, valid = _equality_point(
-            gs[:, sets].reshape(k * m, size, a), es[:, sets].reshape(k * m, size)
-        )
+        d, valid = _equality_point(gs[:, sets].reshape(k * m, size, a), es[:, sets].reshape(k * m, size))
         d, valid = d.reshape(k, m, a), valid.reshape(k, m)
-        ok = valid & ((d @ gs.transpose(1, 2)) >= es.unsqueeze(1) - tol).all(-1)  # (K, S)
+        ok = valid & ((d @ gs.transpose(0, 2, 1)) >= es[:, None, :] - tol).all(-1)  # (K, S)
         cands.append(d)
-        norms.append(torch.where(ok, d.norm(dim=-1), torch.inf))
-    n = torch.cat(norms, 1)
+        norms.append(np.where(ok, np.sqrt(np.square(d).sum(-1)), np.inf))
+    n = np.concatenate(norms, 1)
     best = n.argmin(1)  # the first of the least norms
-    pick = torch.arange(k)
-    found = torch.isfinite(n[pick, best])
-    d = torch.where(found.unsqueeze(-1), torch.cat(cands, 1)[pick, best], 0.0)
-    return MinNorm(d, found)
+    pick = np.arange(k)
+    found = np.isfinite(n[pick, best])
+    d = np.where(found[:, None], np.concatenate(cands, 1)[pick, best], 0.0)
+    return MinNorm(torch.from_numpy(d), torch.from_numpy(found))
 
 
 @functools.cache
-def _row_sets(rows: int, size: int) -> torch.Tensor:
+def _row_sets(rows: int, size: int) -> np.ndarray:
     """``(S, size)``: every set of ``size`` of the ``rows`` rows, in ``itertools.combinations`` order (one
-    tensor per shape, built once: the layer solves these problems on most steps)."""
-    return torch.tensor(list(itertools.combinations(range(rows), size)))
+    array per shape, built once: the layer solves these problems on most steps)."""
+    out = np.array(list(itertools.combinations(range(rows), size)), dtype=np.int64)
+    out.setflags(write=False)
+    return out
 
 
-def _equality_point(g: torch.Tensor, e: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _equality_point(g: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The minimum-norm ``d`` with ``g d = e`` for unit rows ``g`` (``(K, s, A)``), and where it is
     defined. One row: ``e g``. Two: the 2 x 2 inverse of the Gram matrix ``[[1, c], [c, 1]]``; (nearly)
     parallel rows add no candidate beyond their single rows, so they are marked undefined. More: the
     pseudo-inverse."""
     s = g.shape[1]
     if s == 1:
-        return e * g[:, 0], torch.ones(g.shape[0], dtype=torch.bool)
+        return e * g[:, 0], np.ones(g.shape[0], dtype=bool)
     if s == 2:
         c = (g[:, 0] * g[:, 1]).sum(-1)
         det = 1.0 - c * c
         valid = det > 1e-12
-        inv = 1.0 / torch.where(valid, det, 1.0)
+        inv = 1.0 / np.where(valid, det, 1.0)
         lam0 = (e[:, 0] - c * e[:, 1]) * inv
         lam1 = (e[:, 1] - c * e[:, 0]) * inv
-        return lam0.unsqueeze(-1) * g[:, 0] + lam1.unsqueeze(-1) * g[:, 1], valid
-    lam = torch.linalg.pinv(g @ g.transpose(1, 2)) @ e.unsqueeze(-1)
-    return (g.transpose(1, 2) @ lam).squeeze(-1), torch.ones(g.shape[0], dtype=torch.bool)
+        return lam0[:, None] * g[:, 0] + lam1[:, None] * g[:, 1], valid
+    lam = np.linalg.pinv(g @ g.transpose(0, 2, 1)) @ e[..., None]
+    return (g.transpose(0, 2, 1) @ lam)[..., 0], np.ones(g.shape[0], dtype=bool)

@@ -129,29 +129,27 @@ def test_layer_searches_the_box_where_linearisation_cannot_move() -> None:
     assert float(out[0, 0]) <= -0.7 + 1e-6
 
 
-def _one_set_at_a_time(
-    g: torch.Tensor, e: torch.Tensor, tol: float = 1e-9
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _one_set_at_a_time(g: np.ndarray, e: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
     """The enumeration written as a loop over the row sets (the solver batches the sets of one size)."""
     import itertools
 
     from s3formal.rl.qp import _equality_point
 
     k, r, a = g.shape
-    norm = g.norm(dim=-1)
-    scale = torch.where(norm > 0, norm, torch.ones_like(norm))
-    gs, es = g / scale.unsqueeze(-1), e / scale
-    best = torch.zeros(k, a, dtype=torch.float64)
-    best_norm = torch.where((es <= tol).all(1), 0.0, torch.inf).to(torch.float64)
+    norm = np.sqrt(np.square(g).sum(-1))
+    scale = np.where(norm > 0, norm, 1.0)
+    gs, es = g / scale[..., None], e / scale
+    best = np.zeros((k, a))
+    best_norm = np.where((es <= tol).all(1), 0.0, np.inf)
     for size in range(1, min(a, r) + 1):
         for rows in itertools.combinations(range(r), size):
             d, valid = _equality_point(gs[:, list(rows)], es[:, list(rows)])
-            ok = valid & ((gs @ d.unsqueeze(-1)).squeeze(-1) >= es - tol).all(1)
-            n = d.norm(dim=-1)
+            ok = valid & ((gs @ d[..., None])[..., 0] >= es - tol).all(1)
+            n = np.sqrt(np.square(d).sum(-1))
             better = ok & (n < best_norm)
-            best = torch.where(better.unsqueeze(-1), d, best)
-            best_norm = torch.where(better, n, best_norm)
-    return best, torch.isfinite(best_norm)
+            best = np.where(better[:, None], d, best)
+            best_norm = np.where(better, n, best_norm)
+    return best, np.isfinite(best_norm)
 
 
 @settings(max_examples=60, deadline=None)
@@ -163,6 +161,7 @@ def test_the_batched_enumeration_is_the_loop_over_row_sets(seed: int, k: int, ro
     g = g * torch.rand(k, rows, 1, generator=gen, dtype=torch.float64)
     g[torch.rand(k, rows, generator=gen) < 0.2] = 0.0
     e = torch.randn(k, rows, generator=gen, dtype=torch.float64) * 0.5
-    d, found = _one_set_at_a_time(g, e)
+    d, found = _one_set_at_a_time(g.numpy(), e.numpy())
     res = min_norm_point(g, e)
-    assert torch.equal(res.found, found) and torch.equal(res.d, d)
+    assert res.d.dtype == torch.float64 and res.found.dtype == torch.bool
+    assert np.array_equal(res.found.numpy(), found) and np.array_equal(res.d.numpy(), d)
