@@ -812,6 +812,13 @@ MUTANTS: tuple[Mutant, ...] = (
         ROLLOUT,
     ),
     _m(
+        "rollout/warns-on-divergence",
+        "rl/rollout.py",
+        '    @np.errstate(all="ignore")  # IEEE',
+        "    # IEEE",
+        ROLLOUT,
+    ),
+    _m(
         "rollout/jacobian-last-step-only",
         "rl/safety_layer.py",
         'g = torch.einsum("hckd,hkad->kca", ds, tangent.to(torch.float64))  # (K, C, A)',

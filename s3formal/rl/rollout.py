@@ -77,6 +77,7 @@ class FrozenRollout:
             return out, None
         return out, ((np.abs(z) <= nrm.clip) / scale).astype(np.float32)
 
+    @np.errstate(all="ignore")  # IEEE arithmetic as torch's: a diverged state gives inf / NaN, no warning
     def _run(
         self,
         raw: torch.Tensor,

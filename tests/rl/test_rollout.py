@@ -80,6 +80,26 @@ def test_states_are_the_models_predictions(enabled: bool) -> None:
     )
 
 
+def test_a_diverged_state_gives_what_torch_gives_without_a_warning() -> None:
+    """A state with a NaN or a huge entry: the same non-finite predictions as torch's, and numpy's
+    floating-point warnings stay silent (torch raises none either)."""
+    import warnings
+
+    model, norm = _model_and_norm(enabled=False)  # the raw state enters the net: its products overflow
+    raw, actions = _inputs(m=3)
+    raw[0, 1], raw[1, 2] = float("nan"), 3e38
+    ref = _reference(model, norm, raw, actions, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = FrozenRollout(model, norm).states(raw, norm(raw), actions, 3)
+        _, tangent = FrozenRollout(model, norm).tangents(raw, norm(raw), actions, 3)
+    assert torch.equal(torch.isfinite(got), torch.isfinite(ref))
+    assert not bool(torch.isfinite(got).all()) and bool(torch.isfinite(got[2::3]).all())
+    fin = torch.isfinite(ref)
+    assert torch.allclose(got[fin], ref[fin], rtol=1e-5, atol=1e-6)
+    assert bool(torch.isfinite(tangent[:, 2]).all())
+
+
 def test_no_normaliser_feeds_the_raw_predictions_back() -> None:
     model, _ = _model_and_norm()
     raw, actions = _inputs()
