@@ -1106,6 +1106,27 @@ MUTANTS: tuple[Mutant, ...] = (
         "    return (), (), ()\n",
         EVAL,
     ),
+    _m(
+        "nan/constraint-checks-ignored",
+        "eval/evaluator.py",
+        "                m = torch.where(check(b), -math.inf, m)",
+        "                pass",
+        EVAL,
+    ),
+    _m(
+        "nan/constraint-nan-kept",
+        "eval/evaluator.py",
+        "m = torch.nan_to_num(m, nan=-math.inf, posinf=math.inf, neginf=-math.inf)",
+        "m = torch.nan_to_num(m, nan=math.nan, posinf=math.inf, neginf=-math.inf)",
+        EVAL,
+    ),
+    _m(
+        "nan/constraint-inf-clamped",
+        "eval/evaluator.py",
+        "m = torch.nan_to_num(m, nan=-math.inf, posinf=math.inf, neginf=-math.inf)",
+        "m = torch.nan_to_num(m, nan=-math.inf)",
+        EVAL,
+    ),
 )
 
 

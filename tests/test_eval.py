@@ -182,6 +182,24 @@ def test_spec_margin_applies_each_shared_nan_check_once_and_equals_the_min() -> 
         assert m[0] == -math.inf and m[1] == -math.inf and m[3] == -math.inf and m[2] > -math.inf
 
 
+def test_a_nan_margin_from_arithmetic_is_minus_inf_in_its_constraints_column() -> None:
+    """A NaN that no read check sees (finite states whose arithmetic overflows: ``inf - inf``) is -inf in
+    its constraint's column, as in the spec's margin and evaluate's; the other columns and rows keep their
+    values, +inf and -inf included."""
+    cs = CompiledSpec(
+        parse_spec(
+            "state x = obs[0]\nobjects H : real[*]\nconstraint a : x * 10 - x * 10 <= 1\n"
+            "constraint b : x <= 1\nconstraint c : forall h in H: x <= h"
+        )
+    )
+    obs = torch.tensor([[1e308], [0.0]], dtype=torch.float64)
+    cols = cs.constraint_margins(obs, {"H": []})
+    assert cols[0, 0] == -math.inf and cols[0, 1] == pytest.approx(1.0 - 1e308)
+    assert cols[0, 2] == math.inf and cols[1].tolist() == [1.0, 1.0, math.inf]
+    assert cs.margin(obs, {"H": []}).tolist() == [-math.inf, 1.0]
+    assert cs.evaluate(obs, {"H": []}).margin.tolist() == [-math.inf, 1.0]
+
+
 def test_a_quantifier_over_an_empty_set_is_its_neutral_value_without_its_body() -> None:
     """A set with no element in any state (``SetValue.empty``) makes forall +inf / true and exists -inf /
     false without evaluating the body, nested or not: the same margins, truth and gradients as evaluating

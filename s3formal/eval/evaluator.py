@@ -95,13 +95,16 @@ class CompiledSpec:
         n = b.size
         if not self._constraints:
             return torch.empty(n, 0, dtype=self.dtype)
-        cols = torch.stack([torch.broadcast_to(c.margin(b), (n,)) for c in self._constraints], dim=-1)
-        # one pass turns every NaN (an atom that read a bad value) into -inf, keeping the infinities
-        cols = torch.nan_to_num(cols, nan=-math.inf, posinf=math.inf, neginf=-math.inf)
-        for j, c in enumerate(self._constraints):
+        cols = []
+        for c in self._constraints:
+            # every NaN (an atom that read a bad value) becomes -inf, keeping the infinities; then each of
+            # the constraint's checks sets -inf where it fails (out of place: no copy of the columns)
+            m = torch.broadcast_to(c.margin(b), (n,))
+            m = torch.nan_to_num(m, nan=-math.inf, posinf=math.inf, neginf=-math.inf)
             for check in c.checks:
-                cols[:, j] = torch.where(check(b), -math.inf, cols[:, j])
-        return cols
+                m = torch.where(check(b), -math.inf, m)
+            cols.append(m)
+        return torch.stack(cols, dim=-1)
 
     def _spec_margin(self, b: Batch) -> torch.Tensor:
         # min over constraints, then NaN -> -inf once: the min propagates NaN, and a constraint at -inf
