@@ -64,6 +64,7 @@ LAYER = (
     *RL,
 )
 ROLLOUT = (("tests/rl/test_rollout.py",), *LAYER)
+ROUNDS = (("tests/rl/test_layer_rounds.py",), *LAYER)
 
 
 @dataclass(frozen=True)
@@ -817,6 +818,27 @@ MUTANTS: tuple[Mutant, ...] = (
         '    @np.errstate(all="ignore")  # IEEE',
         "    # IEEE",
         ROLLOUT,
+    ),
+    _m(
+        "rounds/not-applied",
+        "rl/filters.py",
+        "layer.iters = cfg.lookahead_rounds if cfg.lookahead_rounds is not None else DEFAULT_ROUNDS",
+        "layer.iters = DEFAULT_ROUNDS",
+        ROUNDS,
+    ),
+    _m(
+        "rounds/default-fewer",
+        "rl/filters.py",
+        "DEFAULT_ROUNDS = 5",
+        "DEFAULT_ROUNDS = 3",
+        ROUNDS,
+    ),
+    _m(
+        "rounds/not-checked",
+        "rl/validate.py",
+        '        _positive_int(out, "lookahead_rounds")\n',
+        "",
+        ROUNDS,
     ),
     _m(
         "rollout/jacobian-last-step-only",

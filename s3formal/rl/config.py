@@ -188,6 +188,9 @@ class TrainConfig:
     # >= 0, or "step" (each rollout's satisfaction_target quantile of one real step's change of the margin);
     # None: none (0)
     lookahead_buffer: float | str | None = None
+    # "project": the most linearisation rounds of one correction (sequential QP; safety_layer.py); None:
+    # 5 (filters.DEFAULT_ROUNDS)
+    lookahead_rounds: int | None = None
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
     # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
     intervention_cost: bool | None = None
@@ -311,7 +314,7 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
         return frozenset({"lookahead_samples"})
     if cfg.lookahead == "model":
         layer = ("lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer")
-        return frozenset({*layer, "lookahead_escape"})
+        return frozenset({*layer, "lookahead_escape", "lookahead_rounds"})
     # "exact": the grid shield's
     inert = {
         "lookahead_horizon",
@@ -321,6 +324,7 @@ def inert_fields(cfg: TrainConfig) -> frozenset[str]:
         "lookahead_escape",
         "lookahead_calibration",
         "lookahead_buffer",
+        "lookahead_rounds",
         "intervention_cost",
         "intervention_budget",
         "correction_imitation",

@@ -97,6 +97,10 @@ FIELD_HELP: dict[str, str] = {
         "(least-violation) or, from a state already violating the spec, the policy's proposal "
         "(proposal-inside) (null: least-violation)"
     ),
+    "lookahead_rounds": (
+        "safety layer: the most linearisation rounds (sequential QP) of one correction; where they end on a "
+        "prediction still unsafe, the box search follows (null: 5)"
+    ),
     "lookahead_buffer": (
         "safety layer: room kept beyond its calibrated margin, in the spec's margin units: a number, or "
         "step (one real step's change of the margin, measured each rollout) (null: 0)"

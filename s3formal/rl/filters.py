@@ -56,8 +56,8 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         return "project"
     for name in (
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
-        "lookahead_calibration", "lookahead_buffer", "lookahead_escape", "intervention_budget",
-        "correction_imitation",
+        "lookahead_calibration", "lookahead_buffer", "lookahead_escape", "lookahead_rounds",
+        "intervention_budget", "correction_imitation",
     ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
@@ -93,6 +93,8 @@ DEFAULT_PLAN = "hold"
 # what the layer's margin measures where lookahead_calibration is unset (the fifth recommended
 # configuration, docs/RESULTS.md; runs recorded before config.DEFAULTS_VERSION 5 read "one-step")
 DEFAULT_CALIBRATION = "horizon"
+# the most rounds of one correction (lookahead_rounds unset): the SQP's cap since the layer's first version
+DEFAULT_ROUNDS = 5
 # what the layer executes where nothing it tries is predicted safe (lookahead_escape unset): the candidate
 # of least mean violation, which runs recorded before the setting did
 DEFAULT_ESCAPE = "least-violation"
@@ -137,6 +139,7 @@ def make_filter(
                 layer.calibrated = False
             layer.set_plan(cfg.lookahead_plan or DEFAULT_PLAN)
             layer.escape = cfg.lookahead_escape or DEFAULT_ESCAPE
+            layer.iters = cfg.lookahead_rounds if cfg.lookahead_rounds is not None else DEFAULT_ROUNDS
             # unset: the default, where the margin is calibrated at all (not fixed by lookahead_margin)
             calibration = cfg.lookahead_calibration or (
                 DEFAULT_CALIBRATION if cfg.lookahead_margin is None else "one-step"

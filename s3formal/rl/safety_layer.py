@@ -19,18 +19,18 @@ nearest one the gradient follows), linearised at the current iterate ``b``::
 
 solved exactly by enumerating the active sets (qp.py). Then the layer re-linearises at the new action and
 solves again (sequential quadratic programming on the nearest safe action), until every correction predicts
-no violation and the last round moved no action by more than 1e-3, or for at most ``iters`` rounds (default
-5); the horizon's other steps enter as soon as they become a constraint's worst. Where the QP's solution
-leaves the action box, or its rows have no common solution (momentum carries the robot into a hazard
-whatever the action), the round falls back to one projection onto the most violated constraint, clipped
-to the box. Where the rounds end on an action that still predicts a violation (the linearisation cannot
-reach a safe one: the robot is already inside a hazard, or the margin is flat in the action), the layer
-searches the box: the last iterate, the proposal, the box's centre, its corners (``A <= 3``) and 16 uniform
-draws, each held over the horizon; it takes a safe one nearest the proposal, else the one of least mean
-violation over the horizon, which leaves a hazard soonest. What is still unsafe after that is counted in
-``lookahead/none_ok_rate``. (In the PointGoal1 sweep a Point robot that had entered a hazard stayed inside
-for hundreds of steps without the search: the single projection from its saturated proposal kept flipping
-between box corners.)
+no violation and the last round moved no action by more than 1e-3, or for at most ``iters`` rounds
+(``lookahead_rounds``, default 5); the horizon's other steps enter as soon as they become a constraint's
+worst. Where the QP's solution leaves the action box, or its rows have no common solution (momentum carries
+the robot into a hazard whatever the action), the round falls back to one projection onto the most violated
+constraint, clipped to the box. Where the rounds end on an action that still predicts a violation (the
+linearisation cannot reach a safe one: the robot is already inside a hazard, or the margin is flat in the
+action), the layer searches the box: the last iterate, the proposal, the box's centre, its corners
+(``A <= 3``) and 16 uniform draws, each held over the horizon; it takes a safe one nearest the proposal, else
+the one of least mean violation over the horizon, which leaves a hazard soonest. What is still unsafe after
+that is counted in ``lookahead/none_ok_rate``. (In the PointGoal1 sweep a Point robot that had entered a
+hazard stayed inside for hundreds of steps without the search: the single projection from its saturated
+proposal kept flipping between box corners.)
 
 With System III's own model the rounds' predictions and their derivatives in the action run without autograd
 (:class:`~s3formal.rl.rollout.FrozenRollout`: the same function in numpy, with forward-mode tangents,

@@ -148,6 +148,9 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         )
     _check_lookahead_buffer(out)
     _layer_choice(out, "lookahead_escape", ("least-violation", "proposal-inside"))
+    if out.lookahead_rounds is not None:
+        _positive_int(out, "lookahead_rounds")
+        _layer_only(out, "lookahead_rounds")
     _layer_choice(out, "lookahead_plan", ("hold", "backup"))
     if out.lookahead_margin is not None:
         _real(out, "lookahead_margin", 0.0, lo_open=True)
