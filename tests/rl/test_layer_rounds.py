@@ -30,17 +30,14 @@ def bent(raw: torch.Tensor, norm: torch.Tensor, a: torch.Tensor) -> torch.Tensor
     return raw + 0.1 * torch.tanh(a)
 
 
+def _point1d(out: Path, **settings: object) -> TrainConfig:
+    """System III on Point1D with ``settings``, resolved."""
+    base = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3", "out": str(out)}
+    return resolve(TrainConfig(**{**base, **settings}))  # type: ignore[arg-type]
+
+
 def _wall_layer(tmp_path: Path, rounds: int | None) -> SafetyLayer:
-    cfg = resolve(
-        TrainConfig(
-            env_id="s3formal/Point1D-v0",
-            spec=POINT1D,
-            method="system3",
-            out=str(tmp_path),
-            lookahead_horizon=1,
-            lookahead_rounds=rounds,
-        )
-    )
+    cfg = _point1d(tmp_path, lookahead_horizon=1, lookahead_rounds=rounds)
     box = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
     layer = make_filter(cfg, WALL, [gym.make(cfg.env_id)], box, predict=bent)
     assert isinstance(layer, SafetyLayer)
@@ -67,8 +64,7 @@ def test_the_rounds_set_how_near_the_correction_gets(tmp_path: Path) -> None:
 
 
 def test_the_setting_is_checked_and_acts_on_the_layer_only(tmp_path: Path) -> None:
-    base = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3", "out": str(tmp_path)}
-    assert resolve(TrainConfig(**base, lookahead_rounds=3)).lookahead_rounds == 3  # type: ignore[arg-type]
+    assert _point1d(tmp_path, lookahead_rounds=3).lookahead_rounds == 3
     for bad, message in (
         ({"lookahead_rounds": 0}, "must be an integer >= 1, got 0"),
         ({"lookahead_rounds": 2.5}, "must be an integer >= 1, got 2.5"),
@@ -77,7 +73,7 @@ def test_the_setting_is_checked_and_acts_on_the_layer_only(tmp_path: Path) -> No
         ({"lookahead": "off"}, "acts on the safety layer only"),
     ):
         with pytest.raises(ConfigError, match=f"^lookahead_rounds: {message}"):
-            resolve(TrainConfig(**{**base, "lookahead_rounds": 3, **bad}))  # type: ignore[arg-type]
+            _point1d(tmp_path, **{"lookahead_rounds": 3, **bad})
     assert "lookahead_rounds" in inert_fields(TrainConfig(lookahead="model"))
     assert "lookahead_rounds" not in inert_fields(TrainConfig(lookahead="project"))
     bandit = TrainConfig(
@@ -97,15 +93,7 @@ def test_a_run_records_and_uses_its_rounds(tmp_path: Path) -> None:
     from s3formal.rl.normalize import RunningNorm
     from s3formal.rl.train import attach_filter, build_algorithm
 
-    cfg = resolve(
-        TrainConfig(
-            env_id="s3formal/Point1D-v0",
-            spec=POINT1D,
-            method="system3",
-            out=str(tmp_path),
-            lookahead_rounds=2,
-        )
-    )
+    cfg = _point1d(tmp_path, lookahead_rounds=2)
     assert cfg.to_dict()["lookahead_rounds"] == 2
     assert TrainConfig.from_record(cfg.to_dict()).lookahead_rounds == 2
     env = gym.make(cfg.env_id)
