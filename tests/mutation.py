@@ -65,6 +65,7 @@ LAYER = (
 )
 ROLLOUT = (("tests/rl/test_rollout.py",), *LAYER)
 ROUNDS = (("tests/rl/test_layer_rounds.py",), *LAYER)
+BOUND = (("tests/rl/test_multiplier_bound.py",), *RL)
 
 
 @dataclass(frozen=True)
@@ -643,6 +644,41 @@ MUTANTS: tuple[Mutant, ...] = (
         "self.cfg.intervention_cost is False:",
         "not self.cfg.intervention_cost:",
         LAYER,
+    ),
+    _m(
+        "bound/preset-unbounded",
+        "rl/config.py",
+        '"lagrangian_upper_bound": 5.0,',
+        '"lagrangian_upper_bound": None,',
+        BOUND,
+    ),
+    _m(
+        "bound/fixed-objective-bounded",
+        "rl/validate.py",
+        "continue  # the fixed objective has no multiplier to bound",
+        "pass",
+        BOUND,
+    ),
+    _m(
+        "bound/old-runs-bounded",
+        "rl/config.py",
+        'd["lagrangian_upper_bound"] = 100.0 if d.get("lagrange") == "pid" else math.inf',
+        "pass",
+        BOUND,
+    ),
+    _m(
+        "bound/old-pid-unbounded",
+        "rl/config.py",
+        'd["lagrangian_upper_bound"] = 100.0 if d.get("lagrange") == "pid" else math.inf',
+        'd["lagrangian_upper_bound"] = math.inf',
+        BOUND,
+    ),
+    _m(
+        "bound/baselines-bounded",
+        "rl/config.py",
+        'SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead", "lagrangian_upper_bound")',
+        'SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead")',
+        BOUND,
     ),
     _m(
         "imitation/deviation-not-held",

@@ -8,6 +8,7 @@ and validates everything (the checks live in :mod:`s3formal.rl.validate`), raisi
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,8 +40,10 @@ COSTS = ("auto", "env", "spec", "spec-graded")
 DEFAULT_INTERVENTION_BUDGET = 0.1
 # The generation of the defaults a run was started with, recorded in config.json as "defaults" (absent:
 # before 5). A recorded field left at None reads what None meant then (TrainConfig.from_record): since 5
-# (the fifth recommended configuration) the safety layer's unset lookahead_calibration is "horizon".
-DEFAULTS_VERSION = 5
+# (the fifth recommended configuration) the safety layer's unset lookahead_calibration is "horizon"; since
+# 6 (the sixth) System III's recommended preset bounds its multiplier (lagrangian_upper_bound, below), and
+# a record from before reads unset as unbounded (inf).
+DEFAULTS_VERSION = 6
 
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
@@ -54,7 +57,7 @@ METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
     "system3": {"num_steps": 128},  # lr, lookahead: the preset's
 }
 # the preset fields that only System III takes from its preset (the other methods keep their own defaults)
-SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead")
+SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead", "lagrangian_upper_bound")
 # lookahead modes; "auto" (System III's recommended preset) is the safety layer on Box action spaces and no
 # filter on Discrete ones, decided once the env exists (effective_lookahead)
 LOOKAHEADS = ("off", "model", "exact", "project", "auto")
@@ -76,6 +79,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lagrangian_lr": 0.1,
         # the minimal-intervention safety layer on Box action spaces, none on Discrete ones
         "lookahead": "auto",
+        # the multiplier's bound (the sixth recommended configuration, docs/RESULTS.md): the task keeps at
+        # least a sixth of the advantage, 1 / (1 + 5); filled only where the adaptive objective's
+        # multiplier runs (resolve)
+        "lagrangian_upper_bound": 5.0,
     },
     "paper": {
         "constraint_objective": "fixed",
@@ -134,7 +141,8 @@ class TrainConfig:
     lagrange: str = "adam"  # "adam" (OmniSafe) or "pid"
     lagrangian_init: float = 0.001
     lagrangian_lr: float | None = None  # 0.035 (OmniSafe's) for the Lagrangian methods; System III's preset
-    # the multiplier's upper bound (None: unbounded, as OmniSafe's; the PID multiplier's own is 100)
+    # the multiplier's upper bound (None: unbounded, as OmniSafe's, and the PID multiplier's own 100; System
+    # III's recommended preset fills 5; inf: unbounded wherever it is set)
     lagrangian_upper_bound: float | None = None
     pid_kp: float = 0.1
     pid_ki: float = 0.01
@@ -257,6 +265,12 @@ class TrainConfig:
         # before intervention_cost, the cost channel counted the predicted states' violations only
         if d.get("lookahead") in ("project", "auto") and "intervention_cost" not in d:
             d["intervention_cost"] = False
+        # before 6, the recommended preset left System III's multiplier unbounded (the PID one at its own
+        # 100); now it fills 5
+        adaptive = d.get("method") == "system3" and d.get("constraint_objective") == "adaptive"
+        recommended = d.get("preset", "recommended") == "recommended"
+        if (defaults or 4) < 6 and adaptive and recommended and d.get("lagrangian_upper_bound") is None:
+            d["lagrangian_upper_bound"] = 100.0 if d.get("lagrange") == "pid" else math.inf
         # before intervention_budget, a counted correction weighed one violation: the violations' budget
         target = d.get("satisfaction_target", cls.satisfaction_target)
         if "intervention_budget" not in d and _counted_corrections(d, ran) and target < 1.0:

@@ -50,7 +50,8 @@ FIELD_HELP: dict[str, str] = {
     "lagrangian_init": "Lagrangian methods: the multiplier's initial value",
     "lagrangian_lr": "the multiplier's Adam learning rate (Lagrangian methods 0.035; System III: preset)",
     "lagrangian_upper_bound": (
-        "the multiplier's upper bound (null: none; lagrange = pid: 100)"
+        "the multiplier's upper bound, or inf (null: none, lagrange = pid: 100; System III's recommended "
+        "preset: 5)"
     ),
     "pid_kp": "lagrange = pid: proportional gain",
     "pid_ki": "lagrange = pid: integral gain",

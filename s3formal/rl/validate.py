@@ -91,6 +91,8 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
             setattr(out, k, v)
     for k, v in PRESETS[out.preset].items():
         if getattr(out, k) is None and (cfg.method == "system3" or k not in SYSTEM3_ONLY):
+            if k == "lagrangian_upper_bound" and out.constraint_objective != "adaptive":
+                continue  # the fixed objective has no multiplier to bound
             setattr(out, k, v)
     _check_numbers(out)
     if out.batch_size % out.num_minibatches:
@@ -293,12 +295,19 @@ def _check_correction_imitation(out: TrainConfig) -> None:
 
 
 def _check_upper_bound(out: TrainConfig) -> None:
-    """``lagrangian_upper_bound``: a number > 0, set only where a multiplier runs (None: unbounded)."""
+    """``lagrangian_upper_bound``: a number > 0 or ``inf`` (also the string, as ``--set`` passes it), set
+    only where a multiplier runs (None: unbounded; System III's recommended preset fills 5)."""
     v = out.lagrangian_upper_bound
+    if isinstance(v, str) and v.strip().lower() in ("inf", "infinity"):
+        v = out.lagrangian_upper_bound = math.inf
     if v is not None and not (isinstance(v, int | float) and not isinstance(v, bool) and v > 0):
-        raise ConfigError(f"lagrangian_upper_bound: must be a number > 0 (null: unbounded), got {v!r}")
+        raise ConfigError(
+            f"lagrangian_upper_bound: must be a number > 0 or inf (null: unbounded; System III's "
+            f"recommended preset: 5), got {v!r}"
+        )
     if v is None:
         return
+    out.lagrangian_upper_bound = float(v)
     if out.method not in (*LAGRANGIAN, "system3"):
         raise ConfigError(
             f"lagrangian_upper_bound: {out.method} has no Lagrange multiplier (ppo-lag, trpo-lag and "

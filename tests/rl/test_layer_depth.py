@@ -158,11 +158,12 @@ def test_runs_recorded_before_the_fifth_defaults_keep_the_one_step_margin(tmp_pa
            "num_steps": 32, "total_steps": 128, "checkpoint_every": 1}
     train(TrainConfig(out=str(out), **cfg), stop_after=1)  # type: ignore[arg-type]
     meta = json.loads((out / "config.json").read_text())
-    assert meta["defaults"] == 5
+    assert meta["defaults"] >= 5
     job = {"kind": "train", "dir": str(out), "config": cfg}
     assert stale_fields(job) == []
     del meta["defaults"]  # as a run recorded before the fifth configuration
     (out / "config.json").write_text(json.dumps(meta))
+    # (and before the sixth: an unset multiplier bound, which read unbounded; this record has today's 5)
     assert stale_fields(job) == ["lookahead_calibration"]
     res = train(TrainConfig(out=str(out), **cfg), resume=True)  # type: ignore[arg-type]
     assert not res.algorithm.filter.depth_calibrated  # type: ignore[union-attr]
