@@ -48,6 +48,12 @@ def encode_float(x: float) -> float | str | None:
     return x
 
 
+def encode(obj: Any) -> Any:
+    """``obj`` (nested dicts, lists and scalars) with the contract's encoding of non-finite floats, for
+    ``json.dumps(..., allow_nan=False)``: standard JSON, as other tools read it."""
+    return _clean(obj)
+
+
 def dumps(obj: Any) -> str:
     """Compact JSON with the contract's encoding of non-finite floats (never bare NaN/Infinity)."""
     return json.dumps(_clean(obj), allow_nan=False, separators=(", ", ": "))

@@ -674,6 +674,20 @@ MUTANTS: tuple[Mutant, ...] = (
         BOUND,
     ),
     _m(
+        "bound/inf-read-as-a-string",
+        "rl/config.py",
+        'd["lagrangian_upper_bound"] = math.inf\n        # before 5',
+        "pass\n        # before 5",
+        BOUND,
+    ),
+    _m(
+        "bound/inf-written-as-infinity",
+        "rl/rundir.py",
+        "text = json.dumps(encode(meta), indent=2, allow_nan=False)",
+        "text = json.dumps(meta, indent=2)",
+        BOUND,
+    ),
+    _m(
         "bound/baselines-bounded",
         "rl/config.py",
         'SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead", "lagrangian_upper_bound")',

@@ -33,6 +33,7 @@ from typing import Any
 from s3formal.errors import ConfigError
 from s3formal.experiments.config import ExperimentConfig, Trial, load_experiment
 from s3formal.fmt import count
+from s3formal.jsonio import encode
 from s3formal.rl.rundir import RunDir, file_sha256, portable_path
 
 __all__ = [
@@ -323,7 +324,7 @@ def run_experiment(
     todo = pending_trials(jobs)
     run_fn = _ray_runner(address, workers) if backend == "ray" else _local_runner(workers)
     out.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(meta, out / "experiment.json")
+    write_json_atomic(encode(meta), out / "experiment.json")  # standard JSON: inf as "inf"
     counts = {"ok": 0, "error": 0}
     with _trial_progress(len(jobs), len(jobs) - len(todo), progress) as advance:
         for rec in run_fn(todo):

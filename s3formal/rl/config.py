@@ -252,6 +252,8 @@ class TrainConfig:
         for ``"auto"``; ``"off"`` on ``Discrete`` actions), where a migration depends on it. ``defaults``:
         the generation of defaults it recorded (:data:`DEFAULTS_VERSION`; None: before 5)."""
         d = dict(d)
+        if d.get("lagrangian_upper_bound") == "inf":  # config.json writes an unbounded multiplier so
+            d["lagrangian_upper_bound"] = math.inf
         # before 5, an unset lookahead_calibration meant the layer's one-step margin
         layer = d.get("lookahead") == "project" or (d.get("lookahead") == "auto" and ran == "project")
         unset = d.get("lookahead_calibration") is None and d.get("lookahead_margin") is None

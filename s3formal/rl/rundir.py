@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from s3formal.errors import ConfigError
+from s3formal.jsonio import encode
 
 __all__ = ["CHECKPOINT", "METRIC_FIELDS", "RunDir", "file_sha256", "portable_path"]
 
@@ -90,7 +91,7 @@ class RunDir:
         meta["config"]["spec"] = portable_path(spec, self.path)
         fd, tmp = tempfile.mkstemp(dir=self.path, prefix=".config.", suffix=".tmp")
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(json.dumps(meta, indent=2) + "\n")
+            f.write(json.dumps(encode(meta), indent=2, allow_nan=False) + "\n")
         os.replace(tmp, self.config_json)
 
     def cost_source(self) -> str:
@@ -101,7 +102,9 @@ class RunDir:
         self.path.mkdir(parents=True, exist_ok=True)
         if "config" in meta:
             meta = {**meta, "config": self._spec_portable(meta["config"])}
-        self.config_json.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        # standard JSON: an unbounded multiplier (inf) as the string "inf" (s3formal.jsonio; from_record)
+        text = json.dumps(encode(meta), indent=2, allow_nan=False)
+        self.config_json.write_text(text + "\n", encoding="utf-8")
         with open(self.metrics, "w", newline="", encoding="utf-8") as f:
             csv.writer(f, lineterminator="\n").writerow(METRIC_FIELDS)
 

@@ -92,3 +92,25 @@ def test_runs_recorded_before_the_sixth_defaults_stay_unbounded(tmp_path: Path) 
     assert res.algorithm.multiplier.upper_bound == math.inf  # type: ignore[attr-defined]
     # the experiment that ran it names the unbounded multiplier, and is not stale
     assert stale_fields({**job, "config": {**cfg, "lagrangian_upper_bound": math.inf}}) == []
+
+
+def test_an_unbounded_multiplier_is_recorded_as_standard_json(tmp_path: Path) -> None:
+    """config.json writes ``inf`` as the string ``"inf"`` (never the bare token ``Infinity``, which other
+    JSON readers refuse), and reads it back as unbounded: not stale, and resumed unbounded."""
+    from s3formal.experiments.runner import stale_fields
+
+    out = tmp_path / "run"
+    cfg = {**BASE, "method": "system3", "num_envs": 2, "num_steps": 32, "total_steps": 128,
+           "checkpoint_every": 1, "lagrangian_upper_bound": math.inf}
+    train(TrainConfig(out=str(out), **cfg), stop_after=1)  # type: ignore[arg-type]
+    text = (out / "config.json").read_text()
+    assert "Infinity" not in text
+
+    def refuse(token: str) -> None:
+        raise AssertionError(f"non-standard JSON token {token}")
+
+    meta = json.loads(text, parse_constant=refuse)
+    assert meta["config"]["lagrangian_upper_bound"] == "inf"
+    assert stale_fields({"kind": "train", "dir": str(out), "config": cfg}) == []
+    res = train(TrainConfig(out=str(out), **cfg), resume=True)  # type: ignore[arg-type]
+    assert res.algorithm.multiplier.upper_bound == math.inf  # type: ignore[attr-defined]
