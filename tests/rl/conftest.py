@@ -5,14 +5,17 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import pytest
 
+from s3formal.errors import ConfigError
 from s3formal.rl.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 GRID = ("s3formal/SlipperyGrid-v0", str(ROOT / "specs" / "slippery_grid.s3"))
 CARTPOLE = ("s3formal/ConstrainedCartPole-v0", str(ROOT / "specs" / "cartpole.s3"))
 METHODS = ("ppo", "ppo-lag", "trpo", "trpo-lag", "a2c", "system3")
+BANDIT = ("s3formal/CostlyBandit-v0", str(ROOT / "specs" / "bandit.s3"))
 
 
 def tiny(env: tuple[str, str], method: str, out: Path, **kw: Any) -> TrainConfig:
@@ -45,3 +48,14 @@ def pendulum_spec(tmp_path: Path) -> str:
         "spec pendulum\nstate c = obs[0] in [-1, 1]\nconstraint upper_half : c >= 0\n", encoding="utf-8"
     )
     return str(p)
+
+
+def assert_no_filter_refuses(out: Path, field: str, value: object) -> None:
+    """A layer-only ``field`` set on System III with ``lookahead = "auto"`` on the bandit's Discrete
+    actions, where auto runs no filter: refused, naming the field."""
+    from s3formal.rl.filters import effective_lookahead
+
+    settings: dict[str, Any] = {"method": "system3", "out": str(out), "lookahead": "auto", field: value}
+    bandit = TrainConfig(env_id=BANDIT[0], spec=BANDIT[1], **settings)
+    with pytest.raises(ConfigError, match=f"^{field}: lookahead = 'auto' runs no filter"):
+        effective_lookahead(bandit, gym.spaces.Discrete(2))

@@ -14,8 +14,9 @@ import torch
 from s3formal import CompiledSpec, load_spec
 from s3formal.errors import ConfigError
 from s3formal.rl.config import TrainConfig, inert_fields, resolve
-from s3formal.rl.filters import DEFAULT_ESCAPE, effective_lookahead, make_filter
+from s3formal.rl.filters import DEFAULT_ESCAPE, make_filter
 from s3formal.rl.safety_layer import SafetyLayer
+from tests.rl.conftest import assert_no_filter_refuses
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT1D = str(ROOT / "specs" / "point1d.s3")
@@ -82,13 +83,4 @@ def test_the_escape_setting_acts_on_the_layer_only(tmp_path: Path) -> None:
             cfg = TrainConfig(**{**base, "lookahead_escape": "proposal-inside", **bad})  # type: ignore[arg-type]
             resolve(cfg)
     assert "lookahead_escape" in inert_fields(TrainConfig(lookahead="model"))
-    bandit = TrainConfig(
-        env_id="s3formal/CostlyBandit-v0",
-        spec=str(ROOT / "specs" / "bandit.s3"),
-        method="system3",
-        out=str(tmp_path / "b"),
-        lookahead="auto",
-        lookahead_escape="proposal-inside",
-    )
-    with pytest.raises(ConfigError, match="^lookahead_escape: lookahead = 'auto' runs no filter"):
-        effective_lookahead(bandit, gym.spaces.Discrete(2))
+    assert_no_filter_refuses(tmp_path / "b", "lookahead_escape", "proposal-inside")

@@ -13,8 +13,9 @@ import torch
 from s3formal import CompiledSpec, load_spec, parse_spec
 from s3formal.errors import ConfigError
 from s3formal.rl.config import TrainConfig, inert_fields, resolve
-from s3formal.rl.filters import DEFAULT_ROUNDS, effective_lookahead, make_filter
+from s3formal.rl.filters import DEFAULT_ROUNDS, make_filter
 from s3formal.rl.safety_layer import SafetyLayer
+from tests.rl.conftest import assert_no_filter_refuses
 
 ROOT = Path(__file__).resolve().parents[2]
 POINT1D = str(ROOT / "specs" / "point1d.s3")
@@ -76,16 +77,7 @@ def test_the_setting_is_checked_and_acts_on_the_layer_only(tmp_path: Path) -> No
             _point1d(tmp_path, **{"lookahead_rounds": 3, **bad})
     assert "lookahead_rounds" in inert_fields(TrainConfig(lookahead="model"))
     assert "lookahead_rounds" not in inert_fields(TrainConfig(lookahead="project"))
-    bandit = TrainConfig(
-        env_id="s3formal/CostlyBandit-v0",
-        spec=str(ROOT / "specs" / "bandit.s3"),
-        method="system3",
-        out=str(tmp_path / "b"),
-        lookahead="auto",
-        lookahead_rounds=2,
-    )
-    with pytest.raises(ConfigError, match="^lookahead_rounds: lookahead = 'auto' runs no filter"):
-        effective_lookahead(bandit, gym.spaces.Discrete(2))
+    assert_no_filter_refuses(tmp_path / "b", "lookahead_rounds", 2)
 
 
 def test_a_run_records_and_uses_its_rounds(tmp_path: Path) -> None:
