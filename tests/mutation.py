@@ -655,8 +655,8 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "bound/fixed-objective-bounded",
         "rl/validate.py",
-        "continue  # the fixed objective has no multiplier to bound",
-        "pass",
+        'return key not in ADAPTIVE_ONLY or cfg.constraint_objective == "adaptive"',
+        "return True",
         BOUND,
     ),
     _m(

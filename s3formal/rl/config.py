@@ -58,6 +58,8 @@ METHOD_DEFAULTS: dict[str, dict[str, Any]] = {
 }
 # the preset fields that only System III takes from its preset (the other methods keep their own defaults)
 SYSTEM3_ONLY = ("lr", "model_lr", "lagrangian_lr", "lookahead", "lagrangian_upper_bound")
+# preset keys filled only where System III's adaptive objective runs its multiplier (the fixed one has none)
+ADAPTIVE_ONLY = ("lagrangian_upper_bound",)
 # lookahead modes; "auto" (System III's recommended preset) is the safety layer on Box action spaces and no
 # filter on Discrete ones, decided once the env exists (effective_lookahead)
 LOOKAHEADS = ("off", "model", "exact", "project", "auto")

@@ -10,6 +10,7 @@ import math
 
 from s3formal.errors import ConfigError
 from s3formal.rl.config import (
+    ADAPTIVE_ONLY,
     CONSTRAINT_REWARDS,
     COSTS,
     DEFAULT_INTERVENTION_BUDGET,
@@ -78,6 +79,14 @@ def _check_spec_needs(cfg: TrainConfig) -> None:
         raise ConfigError(f"spec: lookahead = {cfg.lookahead!r} checks actions against the spec: give --spec")
 
 
+def _preset_fills(cfg: TrainConfig, key: str) -> bool:
+    """Whether the preset fills ``key`` on ``cfg``: System III's own keys only on System III (the baselines
+    keep their own), the multiplier's only under the adaptive objective (filled before them)."""
+    if key in SYSTEM3_ONLY and cfg.method != "system3":
+        return False
+    return key not in ADAPTIVE_ONLY or cfg.constraint_objective == "adaptive"
+
+
 def resolve_config(cfg: TrainConfig) -> TrainConfig:
     """Fill in the method's defaults and validate; the result is what config.json records."""
     if cfg.method not in METHODS:
@@ -90,9 +99,7 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
         if getattr(out, k) is None:
             setattr(out, k, v)
     for k, v in PRESETS[out.preset].items():
-        if getattr(out, k) is None and (cfg.method == "system3" or k not in SYSTEM3_ONLY):
-            if k == "lagrangian_upper_bound" and out.constraint_objective != "adaptive":
-                continue  # the fixed objective has no multiplier to bound
+        if getattr(out, k) is None and _preset_fills(out, k):
             setattr(out, k, v)
     _check_numbers(out)
     if out.batch_size % out.num_minibatches:
