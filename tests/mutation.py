@@ -66,6 +66,7 @@ LAYER = (
 ROLLOUT = (("tests/rl/test_rollout.py",), *LAYER)
 ROUNDS = (("tests/rl/test_layer_rounds.py",), *LAYER)
 BOUND = (("tests/rl/test_multiplier_bound.py",), *RL)
+STATUS = (("tests/cli/test_cli_status.py", "tests/cli/test_cli_experiment.py"),)
 
 
 @dataclass(frozen=True)
@@ -686,6 +687,27 @@ MUTANTS: tuple[Mutant, ...] = (
         "text = json.dumps(encode(meta), indent=2, allow_nan=False)",
         "text = json.dumps(meta, indent=2)",
         BOUND,
+    ),
+    _m(
+        "status/resumable-read-as-restarting",
+        "experiments/status.py",
+        "    if run.can_resume():",
+        "    if False:",
+        STATUS,
+    ),
+    _m(
+        "status/stale-not-shown",
+        "experiments/status.py",
+        "    stale = tuple(stale_fields(job))",
+        "    stale = ()",
+        STATUS,
+    ),
+    _m(
+        "status/failed-read-as-done",
+        "experiments/status.py",
+        'if record is not None and record.get("status") == "ok":',
+        'if record is not None and record.get("status") is not None:',
+        STATUS,
     ),
     _m(
         "bound/baselines-bounded",

@@ -35,6 +35,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
         "(e.g. ConstrainedCartPole; the other envs' trials are kept as they are)",
     )
     ex.add_argument("--no-aggregate", action="store_true", help="do not write OUT/report/ afterwards")
+    ex.add_argument(
+        "--status",
+        action="store_true",
+        help="run nothing: list each selected trial's state in OUT (done, failed, resumable at its "
+        "checkpoint's step, restarts, not started; stale), and a summary",
+    )
     ag = sub.add_parser("aggregate", help="tables (Markdown, CSV) and plots of a sweep into DIR/report/")
     ag.add_argument("dir", help="the sweep folder (holds experiment.json and trials/)")
     ag.add_argument("--no-plots", action="store_true", help="tables only")
@@ -51,6 +57,8 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
     from s3formal.experiments.runner import run_experiment
     from s3formal.fmt import count
 
+    if args.status:
+        return _status_cmd(args)
     # SIGTERM (a scheduler's kill) unwinds like Ctrl-C, so the local workers are stopped with the sweep
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     summary = run_experiment(
@@ -74,6 +82,28 @@ def run_experiment_cmd(args: argparse.Namespace) -> int:
         report = aggregate(summary["out"])
         print(f"report: {report['report']}")
     return 1 if summary["error"] else 0
+
+
+# the flags that act on a run only: with --status each is refused rather than ignored
+_RUN_ONLY = (
+    ("backend", "local"), ("address", None), ("workers", None), ("no_progress", False),
+    ("rerun_changed", False), ("no_aggregate", False),
+)
+
+
+def _status_cmd(args: argparse.Namespace) -> int:
+    from s3formal.errors import ConfigError
+    from s3formal.experiments.status import format_status, sweep_status
+
+    for name, unset in _RUN_ONLY:
+        if getattr(args, name) != unset:
+            flag = "--" + name.replace("_", "-")
+            raise ConfigError(f"status: {flag} acts on a run, and --status runs nothing; leave {flag} out")
+    out, rows = sweep_status(
+        args.config, scale=args.scale, out_dir=args.out, methods=_names(args.methods), envs=_names(args.envs)
+    )
+    print(format_status(out, rows), flush=True)
+    return 0
 
 
 def _names(arg: str | None) -> list[str] | None:

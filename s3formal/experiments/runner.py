@@ -42,6 +42,7 @@ __all__ = [
     "pending_trials",
     "run_experiment",
     "run_trial",
+    "select_jobs",
     "stale_fields",
     "write_json_atomic",
 ]
@@ -306,20 +307,12 @@ def run_experiment(
         raise ConfigError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 1):
         raise ConfigError(f"workers: must be an integer >= 1, got {workers!r}")
-    if cfg.kind == "train":
-        cfg.scale(scale)  # the scale must exist
-    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{cfg.name}-{scale}"
-    jobs = _jobs(cfg, scale, out)
+    out, every, jobs = _sweep_jobs(cfg, scale, out_dir, methods, envs)
     experiment = cfg.to_dict()
     for env in experiment.get("envs", []):  # relative to the sweep's folder where they share one
         if isinstance(env.get("spec"), str):
             env["spec"] = portable_path(env["spec"], out)
-    meta = {"name": cfg.name, "scale": scale, "experiment": experiment, "trials": [j["key"] for j in jobs]}
-    _check_experiment_json(out, meta)
-    if methods is not None:
-        jobs = _only(jobs, "method", "methods", [m.name for m in cfg.methods], methods, cfg.name)
-    if envs is not None:
-        jobs = _only(jobs, "env", "envs", [e.name for e in cfg.envs], envs, cfg.name)
+    meta = {"name": cfg.name, "scale": scale, "experiment": experiment, "trials": [j["key"] for j in every]}
     _refuse_or_clear_stale(jobs, rerun_changed)
     todo = pending_trials(jobs)
     run_fn = _ray_runner(address, workers) if backend == "ray" else _local_runner(workers)
@@ -331,6 +324,41 @@ def run_experiment(
             counts["ok" if rec["status"] == "ok" else "error"] += 1
             advance(rec)
     return {"out": str(out), "total": len(jobs), "skipped": len(jobs) - len(todo), **counts}
+
+
+def select_jobs(
+    cfg: ExperimentConfig,
+    scale: str,
+    out_dir: str | os.PathLike[str] | None = None,
+    methods: Sequence[str] | None = None,
+    envs: Sequence[str] | None = None,
+) -> tuple[Path, list[dict[str, Any]]]:
+    """The sweep folder (``out_dir``, default ``runs/<name>-<scale>``) and the trials of ``cfg`` at
+    ``scale`` that ``methods`` and ``envs`` select (None: all), as :func:`run_experiment` runs them. A
+    folder holding another sweep or scale, an unknown scale, row or env is refused."""
+    out, _, jobs = _sweep_jobs(cfg, scale, out_dir, methods, envs)
+    return out, jobs
+
+
+def _sweep_jobs(
+    cfg: ExperimentConfig,
+    scale: str,
+    out_dir: str | os.PathLike[str] | None,
+    methods: Sequence[str] | None,
+    envs: Sequence[str] | None,
+) -> tuple[Path, list[dict[str, Any]], list[dict[str, Any]]]:
+    """:func:`select_jobs`, with every trial of the sweep besides the selected ones."""
+    if cfg.kind == "train":
+        cfg.scale(scale)  # the scale must exist
+    out = Path(out_dir) if out_dir is not None else Path("runs") / f"{cfg.name}-{scale}"
+    every = _jobs(cfg, scale, out)
+    _check_experiment_json(out, {"name": cfg.name, "scale": scale})
+    jobs = every
+    if methods is not None:
+        jobs = _only(jobs, "method", "methods", [m.name for m in cfg.methods], methods, cfg.name)
+    if envs is not None:
+        jobs = _only(jobs, "env", "envs", [e.name for e in cfg.envs], envs, cfg.name)
+    return out, every, jobs
 
 
 def _only(
