@@ -201,29 +201,30 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     configuration (empty for a trial not yet started, and for ``kind = "values"``). A field the record
     lacks (added to TrainConfig since) counts only when it is now set away from its default; a field that
     does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count. The record
-    is read in today's fields (``TrainConfig.from_record``): a layer trial from before ``intervention_cost``
-    reads ``false``, which today's unset default (on) is not, unless ``lookahead = "auto"`` ran no filter
+    is read in today's fields (``TrainConfig.from_record``): a layer trial recorded before the sixth defaults
+    reads ``correction_imitation = 0`` (and ``intervention_cost = true`` where it counted the corrections),
+    which today's unset defaults (1 and off) are not, unless ``lookahead = "auto"`` ran no filter
     (``Discrete`` actions, recorded in config.json), where no look-ahead setting acts. A trial that
     recorded its spec's digest is stale in ``spec`` when the spec's text changed, not when its file moved
     with the checkout."""
     run_dir = RunDir(job["dir"])
     if job.get("kind") != "train" or not run_dir.config_json.is_file():
         return []
-    from s3formal.rl.config import TrainConfig, inert_fields, resolve
+    from s3formal.rl.config import TrainConfig, inert_fields, resolve, same_meaning
 
     try:
         meta = run_dir.meta()
         raw = meta["config"]
         # in today's fields: a run recorded before a setting reads what it ran (from_record), so that a
-        # setting whose unset default changed what it does (intervention_cost) makes the trial stale
+        # setting whose unset default changed what it does (correction_imitation) makes the trial stale
         ran = meta.get("lookahead")  # the mode "auto" ran
         record = TrainConfig.from_record(raw, ran=ran, defaults=meta.get("defaults"))
-        recorded = {**record.to_dict(), "out": raw.get("out")}
+        recorded = same_meaning({**record.to_dict(), "out": raw.get("out")})
     except (ValueError, KeyError, TypeError, AttributeError, ConfigError):
         return ["config.json (unreadable)"]
 
     cfg = resolve(TrainConfig.from_dict({**job["config"], "out": job["dir"]}))
-    now = cfg.to_dict()
+    now = same_meaning(cfg.to_dict())
     # a field added to TrainConfig after the trial ran reads its default (from_record), so it is a change
     # only when set away from it; a field that does not act in this configuration is none either
     inert = inert_fields(cfg)

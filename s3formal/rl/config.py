@@ -23,9 +23,12 @@ __all__ = [
     "METHODS",
     "METHOD_DEFAULTS",
     "TrainConfig",
+    "DEFAULT_CORRECTION_IMITATION",
     "correction_weight",
+    "imitation_weight",
     "inert_fields",
     "resolve",
+    "same_meaning",
 ]
 
 ALIASES = {"env": "env_id", "steps": "total_steps"}  # the CLI flags' names of two fields
@@ -42,8 +45,13 @@ DEFAULT_INTERVENTION_BUDGET = 0.1
 # before 5). A recorded field left at None reads what None meant then (TrainConfig.from_record): since 5
 # (the fifth recommended configuration) the safety layer's unset lookahead_calibration is "horizon"; since
 # 6 (the sixth) System III's recommended preset bounds its multiplier (lagrangian_upper_bound, below), and
-# a record from before reads unset as unbounded (inf).
-DEFAULTS_VERSION = 6
+# a record from before reads unset as unbounded (inf); since 7 (the seventh) an unset intervention_cost is
+# off and an unset correction_imitation is DEFAULT_CORRECTION_IMITATION wherever it acts (before 7: on, and
+# off).
+DEFAULTS_VERSION = 7
+# System III's weight of the imitation of the filter's corrections where correction_imitation is unset and
+# the update credits the proposals (the seventh recommended configuration, docs/RESULTS.md)
+DEFAULT_CORRECTION_IMITATION = 1.0
 
 # Per-method defaults for the fields left at None (CleanRL's PPO/A2C, OmniSafe's TRPO/Lagrangian settings,
 # and the System III paper's lr 1e-3).
@@ -202,14 +210,16 @@ class TrainConfig:
     # 5 (filters.DEFAULT_ROUNDS)
     lookahead_rounds: int | None = None
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
-    # interventions on the policy's proposals (where the update credits them); None: on wherever that holds
+    # interventions on the policy's proposals (where the update credits them); None: off (runs recorded
+    # before DEFAULTS_VERSION 6: on wherever that holds)
     intervention_cost: bool | None = None
-    # with intervention_cost: the rate of corrections the multiplier allows; each correction weighs
+    # with intervention_cost = true: the rate of corrections the multiplier allows; each correction weighs
     # (1 - satisfaction_target) / intervention_budget of a predicted violation in the rate (None:
     # DEFAULT_INTERVENTION_BUDGET, or the violations' budget where that is larger; see correction_weight)
     intervention_budget: float | None = None
     # System III with a filter whose update credits the proposals: the weight kappa of a term pulling the
-    # policy's mean towards the executed action at the corrected steps (system3.py, step 5); None: off (0)
+    # policy's mean towards the executed action at the corrected steps (system3.py, step 5); None:
+    # DEFAULT_CORRECTION_IMITATION (runs recorded before DEFAULTS_VERSION 6: off); 0: off
     correction_imitation: float | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0
@@ -275,6 +285,12 @@ class TrainConfig:
         recommended = d.get("preset", "recommended") == "recommended"
         if (defaults or 4) < 6 and adaptive and recommended and d.get("lagrangian_upper_bound") is None:
             d["lagrangian_upper_bound"] = 100.0 if d.get("lagrange") == "pid" else math.inf
+        # before 7, an unset intervention_cost was on wherever it acted and an unset correction_imitation off
+        if (defaults or 4) < 7:
+            if d.get("intervention_cost") is None and _counted_corrections({**d, "intervention_cost": True}, ran):
+                d["intervention_cost"] = True
+            if d.get("correction_imitation") is None and _proposals_credited(d, ran):
+                d["correction_imitation"] = 0.0
         # before intervention_budget, a counted correction weighed one violation: the violations' budget
         target = d.get("satisfaction_target", cls.satisfaction_target)
         if "intervention_budget" not in d and _counted_corrections(d, ran) and target < 1.0:
@@ -292,16 +308,30 @@ class TrainConfig:
 
 
 def _counted_corrections(d: dict[str, Any], ran: str | None) -> bool:
-    """Whether a recorded (resolved) configuration counted the safety layer's corrections: System III's
-    adaptive objective with the layer crediting the proposals and ``intervention_cost`` not off."""
+    """Whether a recorded (resolved, in today's fields) configuration counted the filter's corrections:
+    System III's adaptive objective, a filter crediting the proposals and ``intervention_cost`` on."""
     return (
-        d.get("method") == "system3"
-        and d.get("constraint_objective") == "adaptive"
-        and d.get("lookahead") in ("project", "auto")
-        and ran != "off"
-        and d.get("lookahead_credit") in (None, "proposal")
-        and d.get("intervention_cost") is not False
+        d.get("constraint_objective") == "adaptive"
+        and _proposals_credited(d, ran)
+        and d.get("intervention_cost") is True
     )
+
+
+def _proposals_credited(d: dict[str, Any], ran: str | None) -> bool:
+    """Whether a recorded (resolved) configuration is System III with a model filter (that ran) whose
+    update credits the proposals: where ``correction_imitation`` acts, and ``intervention_cost`` with the
+    adaptive objective."""
+    if d.get("method") != "system3" or d.get("lookahead") not in MODEL_LOOKAHEADS or ran == "off":
+        return False
+    credit = d.get("lookahead_credit") or ("executed" if d.get("lookahead") == "model" else "proposal")
+    return credit == "proposal"
+
+
+def imitation_weight(cfg: TrainConfig) -> float:
+    """``kappa``, the weight of System III's imitation of the filter's corrections where they are known to
+    the update: ``correction_imitation``, or :data:`DEFAULT_CORRECTION_IMITATION` when unset."""
+    v = cfg.correction_imitation
+    return DEFAULT_CORRECTION_IMITATION if v is None else float(v)
 
 
 def correction_weight(cfg: TrainConfig) -> float:
@@ -322,6 +352,18 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
     from s3formal.rl.validate import resolve_config
 
     return resolve_config(cfg)
+
+
+def same_meaning(d: dict[str, Any]) -> dict[str, Any]:
+    """``d`` (a configuration's fields) with the values that act alike written alike, for comparing two
+    configurations (a sweep's staleness check): ``intervention_cost = false`` is its unset default (off),
+    and ``correction_imitation = DEFAULT_CORRECTION_IMITATION`` is its unset one."""
+    out = dict(d)
+    if out.get("intervention_cost") is False:
+        out["intervention_cost"] = None
+    if out.get("correction_imitation") == DEFAULT_CORRECTION_IMITATION:
+        out["correction_imitation"] = None
+    return out
 
 
 def inert_fields(cfg: TrainConfig) -> frozenset[str]:

@@ -108,15 +108,15 @@ FIELD_HELP: dict[str, str] = {
     ),
     "intervention_cost": (
         "system3 adaptive: the cost channel and multiplier also count the filter's interventions on the "
-        "credited proposals (null: on where that holds)"
+        "credited proposals (null: off)"
     ),
     "intervention_budget": (
-        "system3 with intervention_cost: the corrections' rate the multiplier allows; each weighs "
+        "system3 with intervention_cost = true: the corrections' rate the multiplier allows; each weighs "
         "(1 - satisfaction_target) / budget of a violation (null: 0.1, or 1 - satisfaction_target if larger)"
     ),
     "correction_imitation": (
         "system3 with a filter crediting the proposals: weight of a term pulling the policy's mean towards "
-        "the executed action at the corrected steps (null: off)"
+        "the executed action at the corrected steps (0: off; null: 1)"
     ),
     "checkpoint_every": "updates between checkpoints",
     "device": "torch device: cpu only (any other value is refused)",

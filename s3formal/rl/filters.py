@@ -57,7 +57,7 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
     for name in (
         "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
         "lookahead_calibration", "lookahead_buffer", "lookahead_escape", "lookahead_rounds",
-        "intervention_budget", "correction_imitation",
+        "intervention_budget",
     ):
         if getattr(cfg, name) != getattr(TrainConfig, name):
             raise ConfigError(
@@ -69,6 +69,11 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
         raise ConfigError(
             "intervention_cost: lookahead = 'auto' runs no filter on this env's "
             f"{type(action_space).__name__} actions, so there are no interventions to count"
+        )
+    if cfg.correction_imitation:  # 0: nothing is taught, which holds with no filter as well
+        raise ConfigError(
+            "correction_imitation: lookahead = 'auto' runs no filter on this env's "
+            f"{type(action_space).__name__} actions, so there are no corrections to teach"
         )
     return "off"
 

@@ -30,7 +30,8 @@ update (``base``), per rollout:
      takes the penalised advantage ``A = (std(A^R) - lambda (A^C - mean A^C) / sigma_C) / (1 + lambda)``
      (``sigma_C`` the running deviation of the cost advantages over the run), with
      ``w = constraint_weight * lambda / (1 + lambda)``. With a filter whose corrections the update credits
-     to the proposals (``intervention_cost``), the cost is ``c_t = max(1 - r_c,t, d_t)``, ``d_t`` the
+     to the proposals and ``intervention_cost = true`` (off unless set; the fifth recommended
+     configuration's default), the cost is ``c_t = max(1 - r_c,t, d_t)``, ``d_t`` the
      correction's size (:meth:`System3.interventions`), and a corrected step counts
      ``(1 - satisfaction_target) / intervention_budget`` of a violation in the rate (the budget 0.1 by
      default), so that the corrections alone are held at ``intervention_budget``.
@@ -55,8 +56,9 @@ update (``base``), per rollout:
    detached weights), so the constraint never teaches the model to predict safe states; only ``L_model``
    trains it.
 
-5. Optionally (``correction_imitation = kappa > 0``, with a filter whose update credits the proposals), the
-   filter's corrections are taught to the policy instead of, or besides, being priced: every minibatch adds
+5. With a filter whose update credits the proposals (the default safety layer), the filter's corrections
+   are taught to the policy instead of being priced (``correction_imitation = kappa``: 1 unless set, 0
+   turns it off; the sixth recommended configuration, docs/RESULTS.md): every minibatch adds
    ``kappa * L_imitate``, the negative log-likelihood of the executed (corrected) action under the policy's
    Gaussian with its deviation held fixed, at the corrected steps only (``d_t > 0`` as above; 0 elsewhere),
    averaged over the minibatch's rows:
@@ -91,7 +93,7 @@ from s3formal.rl.base import (
     standardised_advantages,
 )
 from s3formal.rl.buffer import RolloutBuffer
-from s3formal.rl.config import TrainConfig, correction_weight
+from s3formal.rl.config import TrainConfig, correction_weight, imitation_weight
 from s3formal.rl.constraint import stack_objects
 from s3formal.rl.constraint_signal import ConstraintSignal, SignalLoss
 from s3formal.rl.imitation import CorrectionImitation
@@ -178,9 +180,9 @@ class System3(Algorithm):
         ``||clip(a'_t) - clip(a_t)|| / ||high - low||`` in ``[0, 1]`` (0 where the proposal passed), for
         ``Box`` actions (``clip`` to the action box, as the env clips); ``Discrete``
         ones count 1 where the filter replaced the proposal. None where it does not act: without the
-        adaptive objective, without kept proposals (no filter, or the executed action's credit) or with
-        ``intervention_cost = false``."""
-        if not self.adaptive or self.cfg.intervention_cost is False:
+        adaptive objective, without kept proposals (no filter, or the executed action's credit) or without
+        ``intervention_cost = true`` (unset: off)."""
+        if not self.adaptive or self.cfg.intervention_cost is not True:
             return None
         return self.correction_sizes(buf)
 
@@ -233,10 +235,11 @@ class System3(Algorithm):
 
     def minibatch_loss(self, buf: RolloutBuffer | None = None) -> SignalLoss | CorrectionImitation:
         """``w L_constraint + beta L_model`` per minibatch, ``w = constraint_weight * term_scale``, plus
-        ``kappa L_imitate`` on ``buf``'s corrected steps where ``correction_imitation = kappa > 0``."""
+        ``kappa L_imitate`` on ``buf``'s corrected steps, ``kappa = correction_imitation`` (unset: 1) where
+        the filter's update credits the proposals and ``kappa > 0``."""
         assert self.cfg.constraint_weight is not None  # resolved
         loss = self.signal.minibatch_loss(self.cfg.constraint_weight * self.term_scale)
-        kappa = self.cfg.correction_imitation
+        kappa = imitation_weight(self.cfg)
         size = None if buf is None or not kappa else self.correction_sizes(buf)
         if size is None:
             return loss

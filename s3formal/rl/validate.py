@@ -13,6 +13,7 @@ from s3formal.rl.config import (
     ADAPTIVE_ONLY,
     CONSTRAINT_REWARDS,
     COSTS,
+    DEFAULT_CORRECTION_IMITATION,
     DEFAULT_INTERVENTION_BUDGET,
     LAGRANGIAN,
     LOOKAHEADS,
@@ -232,7 +233,7 @@ def _check_intervention_cost(out: TrainConfig) -> None:
     if v is None:
         return
     if not isinstance(v, bool):
-        raise ConfigError(f"intervention_cost: must be true or false (null: on where it acts), got {v!r}")
+        raise ConfigError(f"intervention_cost: must be true or false (null: off), got {v!r}")
     if out.method != "system3" or out.constraint_objective != "adaptive":
         raise ConfigError(
             "intervention_cost: acts on System III's adaptive objective only (its cost channel and "
@@ -260,8 +261,8 @@ def _proposals_kept(out: TrainConfig, name: str, what: str) -> None:
 
 def _check_intervention_budget(out: TrainConfig) -> None:
     """``intervention_budget``: a number in ``[1 - satisfaction_target, 1]`` (a correction weighs at most one
-    violation), set only where the corrections are counted (``intervention_cost`` on, explicitly or by
-    default) and the violations have a budget (``satisfaction_target < 1``)."""
+    violation), set only where the corrections are counted (``intervention_cost = true``; unset, it is off)
+    and the violations have a budget (``satisfaction_target < 1``)."""
     v = out.intervention_budget
     if v is None:
         return
@@ -276,12 +277,11 @@ def _check_intervention_budget(out: TrainConfig) -> None:
             "intervention_budget: satisfaction_target = 1 gives the violations no budget to share, so every "
             "correction counts as one violation whatever the budget"
         )
-    if out.intervention_cost is False:
-        raise ConfigError("intervention_budget: acts only where intervention_cost counts the corrections")
-    try:
-        _check_intervention_cost(TrainConfig.from_dict({**out.to_dict(), "intervention_cost": True}))
-    except ConfigError as err:
-        raise ConfigError(f"intervention_budget: {err}") from None
+    if out.intervention_cost is not True:
+        raise ConfigError(
+            "intervention_budget: acts only where intervention_cost = true counts the corrections (unset, "
+            "intervention_cost is off)"
+        )  # and intervention_cost = true was checked where it acts (_check_intervention_cost)
 
 
 def _check_correction_imitation(out: TrainConfig) -> None:
@@ -291,7 +291,10 @@ def _check_correction_imitation(out: TrainConfig) -> None:
     if v is None:
         return
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-        raise ConfigError(f"correction_imitation: must be a number >= 0 (null: off), got {v!r}")
+        raise ConfigError(
+            f"correction_imitation: must be a number >= 0 (0: off; null: {DEFAULT_CORRECTION_IMITATION:g} "
+            f"where it acts), got {v!r}"
+        )
     if out.method != "system3":
         raise ConfigError(
             "correction_imitation: acts on System III only (it teaches the policy its filter's corrections), "

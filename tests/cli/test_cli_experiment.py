@@ -93,23 +93,28 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
 
 
-def test_a_layer_trial_from_before_the_intervention_cost_is_stale(tmp_path: Path) -> None:
-    """The record is read in today's fields: a layer trial recorded before ``intervention_cost`` ran
-    without it, which today's unset default (on) is not; a PPO trial, where it does not act, is not stale."""
+def test_a_layer_trial_from_before_the_sixth_defaults_is_stale(tmp_path: Path) -> None:
+    """The record is read in today's fields: a layer trial recorded before ``intervention_cost`` and
+    ``correction_imitation`` ran without either. Counting nothing is today's unset default (off), so it is
+    stale only in the imitation it did not run (today: on); a PPO trial, where neither acts, is not
+    stale. Values that act alike compare equal (``intervention_cost = false`` and unset)."""
     import json
 
     from s3formal.experiments.runner import stale_fields
     from s3formal.rl.config import TrainConfig, resolve
 
-    for method, expect in (("system3", ["intervention_cost"]), ("ppo", [])):
+    for method, expect in (("system3", ["correction_imitation"]), ("ppo", [])):
         run = tmp_path / method
         run.mkdir()
         config = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": method,
                   "total_steps": 64, "seed": 0}
         recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
-        del recorded["intervention_cost"]
+        del recorded["intervention_cost"], recorded["correction_imitation"]
         (run / "config.json").write_text(json.dumps({"config": recorded}))
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
+    job = {"kind": "train", "dir": str(tmp_path / "system3"),
+           "config": {**config, "method": "system3", "correction_imitation": 0.0, "intervention_cost": False}}
+    assert stale_fields(job) == []
 
     # lookahead = "auto" on Discrete actions ran no layer (config.json says so): nothing to count, not stale
     run = tmp_path / "bandit"
@@ -117,14 +122,14 @@ def test_a_layer_trial_from_before_the_intervention_cost_is_stale(tmp_path: Path
     config = {"env_id": "s3formal/CostlyBandit-v0", "spec": str(ROOT / "specs" / "bandit.s3"),
               "method": "system3", "total_steps": 64, "seed": 0}
     recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
-    del recorded["intervention_cost"]
+    del recorded["intervention_cost"], recorded["correction_imitation"]
     job = {"kind": "train", "dir": str(run), "config": config}
     (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "off"}))
     assert stale_fields(job) == []
     (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "project"}))
-    # a layer ran: it counted no corrections, and (recorded before the fifth defaults) its margin was the
+    # a layer ran: it taught no corrections, and (recorded before the fifth defaults) its margin was the
     # one-step one
-    assert stale_fields(job) == ["intervention_cost", "lookahead_calibration"]
+    assert stale_fields(job) == ["correction_imitation", "lookahead_calibration"]
 
 
 def _children(pid: int) -> list[int]:

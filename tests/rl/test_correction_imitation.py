@@ -76,15 +76,55 @@ def test_the_update_adds_kappa_times_the_term_on_the_layers_corrections(tmp_path
     assert float((after - goal).square().sum()) < float((before - goal).square().sum())
 
 
-def test_off_by_default_and_the_update_records_the_term_only_when_set(tmp_path: Path) -> None:
+def test_on_by_default_at_kappa_one_and_off_at_zero(tmp_path: Path) -> None:
+    """Unset (the sixth recommended configuration), the term is on at ``kappa = 1`` wherever the update
+    credits the proposals: the same loss as ``correction_imitation = 1``, and logged; 0 turns it off; with
+    the executed action's credit there are no corrections known to the update, and no term."""
     algo, buf = _rollout(tmp_path)
     assert algo.cfg.correction_imitation is None  # type: ignore[attr-defined]
-    assert type(algo.minibatch_loss(buf)).__name__ == "SignalLoss"  # type: ignore[attr-defined]
-    algo.process_rollout(buf)  # type: ignore[attr-defined]
-    assert "loss/imitation" not in algo.update(buf, None)  # type: ignore[attr-defined]
-    on, buf_on = _rollout(tmp_path / "on", correction_imitation=1.0)
-    on.process_rollout(buf_on)  # type: ignore[attr-defined]
-    assert on.update(buf_on, None)["loss/imitation"] > 0.0  # type: ignore[attr-defined]
+    loss = algo.minibatch_loss(buf)  # type: ignore[attr-defined]
+    assert type(loss).__name__ == "CorrectionImitation" and loss.kappa == 1.0
+    one, buf_one = _rollout(tmp_path / "one", correction_imitation=1.0)
+    assert torch.equal(buf_one.actions, buf.actions)  # type: ignore[attr-defined]  # same seed, same rollout
+    obs, idx = buf.flat("obs"), buf.valid_indices()  # type: ignore[attr-defined]
+    for a in (algo, one):
+        a.process_rollout(buf if a is algo else buf_one)  # type: ignore[attr-defined]
+    torch.manual_seed(3)
+    got, _ = algo.minibatch_loss(buf)(idx, algo.ac.dist(obs[idx]))  # type: ignore[attr-defined]
+    torch.manual_seed(3)
+    ref, _ = one.minibatch_loss(buf_one)(idx, one.ac.dist(obs[idx]))  # type: ignore[attr-defined]
+    assert float(got.detach()) == pytest.approx(float(ref.detach()), rel=1e-6)
+    assert algo.update(buf, None)["loss/imitation"] > 0.0  # type: ignore[attr-defined]
+    off, buf_off = _rollout(tmp_path / "off", correction_imitation=0.0)
+    assert type(off.minibatch_loss(buf_off)).__name__ == "SignalLoss"  # type: ignore[attr-defined]
+    off.process_rollout(buf_off)  # type: ignore[attr-defined]
+    assert "loss/imitation" not in off.update(buf_off, None)  # type: ignore[attr-defined]
+    executed, buf_ex = _rollout(tmp_path / "executed", lookahead_credit="executed")
+    assert buf_ex.proposals is None  # type: ignore[attr-defined]
+    assert type(executed.minibatch_loss(buf_ex)).__name__ == "SignalLoss"  # type: ignore[attr-defined]
+
+
+def test_records_from_before_the_sixth_defaults_read_it_off() -> None:
+    """A run recorded before the sixth defaults (``defaults`` < 6 or absent) ran without the term: its
+    unset field reads 0 wherever the term would act, and stays unset elsewhere (no filter, the executed
+    action's credit, ``auto`` on ``Discrete`` actions); recorded since, unset reads unset (kappa 1)."""
+    from s3formal.rl.config import imitation_weight
+
+    rec = {"env_id": "s3formal/PointGoal1-v0", "method": "system3", "lookahead": "auto",
+           "constraint_objective": "adaptive", "intervention_cost": None, "correction_imitation": None}
+    assert TrainConfig.from_record(rec, ran="project", defaults=5).correction_imitation == 0.0
+    assert TrainConfig.from_record(rec, ran="project").correction_imitation == 0.0
+    assert TrainConfig.from_record({**rec, "constraint_objective": "fixed"}).correction_imitation == 0.0
+    assert TrainConfig.from_record(rec, ran="off", defaults=5).correction_imitation is None
+    assert TrainConfig.from_record({**rec, "lookahead": "off"}, defaults=5).correction_imitation is None
+    assert TrainConfig.from_record({**rec, "lookahead": "model"}, defaults=5).correction_imitation is None
+    executed = {**rec, "lookahead_credit": "executed"}
+    assert TrainConfig.from_record(executed, defaults=5).correction_imitation is None
+    assert TrainConfig.from_record({**rec, "method": "ppo"}, defaults=5).correction_imitation is None
+    assert TrainConfig.from_record({**rec, "correction_imitation": 2.0}, defaults=5).correction_imitation == 2.0
+    new = TrainConfig.from_record(rec, ran="project", defaults=6)
+    assert new.correction_imitation is None and imitation_weight(new) == 1.0
+    assert imitation_weight(TrainConfig(correction_imitation=0.0)) == 0.0
 
 
 @pytest.mark.parametrize(
@@ -121,13 +161,13 @@ def test_a_taught_policy_needs_fewer_corrections(tmp_path: Path) -> None:
     70% of the steps by the end of 8,192 steps); taught (``kappa = 1``), it proposes what the layer would
     execute, and the layer corrects far fewer of its proposals (about 40%)."""
 
-    def late_override_rate(kappa: float | None) -> float:
+    def late_override_rate(kappa: float) -> float:
         out = tmp_path / f"k{kappa}"
         train(TrainConfig(env_id="s3formal/Point1D-v0", spec=POINT1D, method="system3", total_steps=8192,
                           out=str(out), seed=0, intervention_cost=False, correction_imitation=kappa))
         rows = [json.loads(line) for line in (out / "updates.jsonl").read_text().splitlines()]
         return sum(r["lookahead/override_rate"] for r in rows[-4:]) / 4
 
-    untaught, taught = late_override_rate(None), late_override_rate(1.0)
+    untaught, taught = late_override_rate(0.0), late_override_rate(1.0)
     assert untaught > 0.5
     assert taught < 0.8 * untaught

@@ -1,6 +1,7 @@
-"""System III's intervention cost (``intervention_cost``): where the update credits the policy's proposals,
-the adaptive objective's cost channel and its multiplier's rate also count the safety layer's corrections,
-so that the policy learns to propose what the layer passes instead of leaning on it."""
+"""System III's intervention cost (``intervention_cost = true``; off unless set since the sixth defaults):
+where the update credits the policy's proposals, the adaptive objective's cost channel and its multiplier's
+rate also count the safety layer's corrections, so that the policy learns to propose what the layer passes
+instead of leaning on it."""
 
 from __future__ import annotations
 
@@ -49,12 +50,11 @@ def _rollout(tmp_path: Path, **kw: object) -> tuple[object, object]:
 
 
 def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(tmp_path: Path) -> None:
-    """By default (the recommended configuration) the cost of step t is ``max(1 - r_c,t, d_t)``, with
-    ``d_t = ||a'_t - clip(a_t)|| / ||high - low||`` the correction's size, and the rate the multiplier follows
-    counts the corrected steps as violations; ``intervention_cost = false`` gives the predicted states' cost
-    and rate alone."""
-    algo, buf = _rollout(tmp_path)
-    assert algo.cfg.intervention_cost is None  # type: ignore[attr-defined]
+    """With ``intervention_cost = true`` (the fifth recommended configuration's default) the cost of step t
+    is ``max(1 - r_c,t, d_t)``, with ``d_t = ||a'_t - clip(a_t)|| / ||high - low||`` the correction's size,
+    and the rate the multiplier follows counts the corrected steps as violations; unset (the default since
+    the sixth) or ``false``, the predicted states' cost and rate alone."""
+    algo, buf = _rollout(tmp_path, intervention_cost=True)
     stats = algo.process_rollout(buf)  # type: ignore[attr-defined]
     prop, act = buf.proposals, buf.actions  # type: ignore[attr-defined]
     moved = (act != prop)[..., 0]
@@ -73,13 +73,15 @@ def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(
     counted = torch.maximum(pred, moved.float() * 0.3)
     assert algo.violation_rate == pytest.approx(float(counted.mean()), rel=1e-5)  # type: ignore[attr-defined]
 
-    off, buf_off = _rollout(tmp_path / "off", intervention_cost=False)
-    assert torch.equal(buf_off.actions, buf.actions)  # type: ignore[attr-defined]  # same seed, same rollout
-    stats_off = off.process_rollout(buf_off)  # type: ignore[attr-defined]
-    assert "constraint/intervention_rate" not in stats_off
-    assert torch.allclose(buf_off.train_costs, plain, atol=1e-6)  # type: ignore[attr-defined]
     rate_off = float((~sig.pred_holds).float().mean())
-    assert off.violation_rate == pytest.approx(rate_off)  # type: ignore[attr-defined]
+    for name, setting in (("unset", {}), ("off", {"intervention_cost": False})):
+        off, buf_off = _rollout(tmp_path / name, **setting)
+        assert off.cfg.intervention_cost is setting.get("intervention_cost")  # type: ignore[attr-defined]
+        assert torch.equal(buf_off.actions, buf.actions)  # type: ignore[attr-defined]  # same seed, same rollout
+        stats_off = off.process_rollout(buf_off)  # type: ignore[attr-defined]
+        assert "constraint/intervention_rate" not in stats_off
+        assert torch.allclose(buf_off.train_costs, plain, atol=1e-6)  # type: ignore[attr-defined]
+        assert off.violation_rate == pytest.approx(rate_off)  # type: ignore[attr-defined]
     assert algo.violation_rate > rate_off + 0.05  # type: ignore[attr-defined]
 
 
@@ -131,7 +133,11 @@ def test_runs_recorded_before_the_setting_ran_without_it() -> None:
     old = {"env_id": "s3formal/PointGoal1-v0", "method": "system3", "lookahead": "auto"}
     assert TrainConfig.from_record(old).intervention_cost is False
     assert TrainConfig.from_record({**old, "lookahead": "off"}).intervention_cost is None
-    assert TrainConfig.from_record({**old, "intervention_cost": None}).intervention_cost is None
+    # before the sixth defaults, an unset intervention_cost was on wherever it acted; since, it is off
+    adaptive = {**old, "intervention_cost": None, "constraint_objective": "adaptive"}
+    assert TrainConfig.from_record(adaptive, defaults=5).intervention_cost is True
+    assert TrainConfig.from_record(adaptive, defaults=6).intervention_cost is None
+    assert TrainConfig.from_record({**adaptive, "constraint_objective": "fixed"}).intervention_cost is None
     # an "auto" run recorded on Discrete actions ran no layer, and still resolves to no filter
     from s3formal.rl.filters import effective_lookahead
 
@@ -146,7 +152,8 @@ def test_a_replaced_discrete_proposal_counts_one(tmp_path: Path) -> None:
     and a kept one 0."""
     from types import SimpleNamespace
 
-    cfg = resolve(TrainConfig(out=str(tmp_path), lookahead="model", lookahead_credit="proposal", **BANDIT))  # type: ignore[arg-type]
+    cfg = resolve(TrainConfig(out=str(tmp_path), lookahead="model", lookahead_credit="proposal",
+                              intervention_cost=True, **BANDIT))  # type: ignore[arg-type]
     env = gym.make(cfg.env_id)
     spec = CompiledSpec(load_spec(BANDIT["spec"]))
     algo = build_algorithm(cfg, env.observation_space, env.action_space, spec)
@@ -159,12 +166,12 @@ def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Pa
     """``intervention_budget = b``: a corrected step counts ``(1 - target) / b`` of a violation in the rate
     the multiplier follows (a predicted violation still counts 1), and the cost channel is unchanged; at
     the violations' budget (0.03, the third configuration's) a correction counts one violation."""
-    algo, buf = _rollout(tmp_path, intervention_budget=0.03)
+    algo, buf = _rollout(tmp_path, intervention_cost=True, intervention_budget=0.03)
     algo.process_rollout(buf)  # type: ignore[attr-defined]
     corrected = (buf.actions != buf.proposals)[..., 0].reshape(-1)  # type: ignore[attr-defined]
     union = (~algo.signal.score_rollout(buf, {}).pred_holds) | corrected  # type: ignore[attr-defined]
     assert algo.violation_rate == pytest.approx(float(union.float().mean()))  # type: ignore[attr-defined]
-    loose, buf_l = _rollout(tmp_path / "loose", intervention_budget=0.12)
+    loose, buf_l = _rollout(tmp_path / "loose", intervention_cost=True, intervention_budget=0.12)
     assert torch.equal(buf_l.actions, buf.actions)  # type: ignore[attr-defined]
     loose.process_rollout(buf_l)  # type: ignore[attr-defined]
     assert torch.equal(buf_l.train_costs, buf.train_costs)  # type: ignore[attr-defined]
@@ -183,26 +190,29 @@ def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Pa
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        ({"intervention_budget": 0.01}, r"must be a number in \[1 - satisfaction_target, 1\] = \[0.03, 1\]"),
-        ({"intervention_budget": 1.5}, "must be a number in"),
-        ({"intervention_budget": True}, "must be a number in"),
-        ({"intervention_budget": 0.2, "intervention_cost": False}, "acts only where intervention_cost"),
+        ({"intervention_budget": 0.01}, r"intervention_budget: must be a number in \[1 - satisfaction_target, 1\] = \[0.03, 1\]"),
+        ({"intervention_budget": 1.5}, "intervention_budget: must be a number in"),
+        ({"intervention_budget": True}, "intervention_budget: must be a number in"),
+        ({"intervention_budget": 0.2, "intervention_cost": False}, "intervention_budget: acts only where intervention_cost = true"),
+        ({"intervention_budget": 0.2, "intervention_cost": None}, "intervention_budget: acts only where intervention_cost = true"),
         ({"intervention_budget": 0.2, "lookahead": "off"}, "intervention_cost: counts a look-ahead"),
         ({"intervention_budget": 0.2, "method": "ppo-lag"}, "intervention_cost: acts on System III"),
-        ({"intervention_budget": 0.5, "satisfaction_target": 1.0}, "satisfaction_target = 1 gives the"),
+        ({"intervention_budget": 0.5, "satisfaction_target": 1.0}, "intervention_budget: satisfaction_target = 1 gives the"),
     ],
 )
 def test_the_intervention_budget_is_refused_where_it_would_not_act(
     tmp_path: Path, extra: dict[str, object], message: str
 ) -> None:
+    """Where the corrections are not counted (``intervention_cost`` not true, or where it cannot act: then
+    ``intervention_cost = true`` itself is refused first)."""
     base: dict[str, object] = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3",
-                               "out": str(tmp_path)}
-    with pytest.raises(ConfigError, match=f"^intervention_budget: {message}"):
+                               "out": str(tmp_path), "intervention_cost": True}
+    with pytest.raises(ConfigError, match=f"^{message}"):
         resolve(TrainConfig(**{**base, **extra}))  # type: ignore[arg-type]
     assert resolve(TrainConfig(**{**base, "intervention_budget": 0.2})).intervention_budget == 0.2  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="^intervention_budget: lookahead = 'auto' runs no filter"):
         train(TrainConfig(out=str(tmp_path / "bandit"), num_envs=2, num_steps=16, total_steps=32,
-                          intervention_budget=0.2, **BANDIT))  # type: ignore[arg-type]
+                          intervention_cost=True, intervention_budget=0.2, **BANDIT))  # type: ignore[arg-type]
 
 
 def test_the_default_budget_and_the_records_from_before_it() -> None:
@@ -227,3 +237,6 @@ def test_the_default_budget_and_the_records_from_before_it() -> None:
     assert TrainConfig.from_record({**layer, "lookahead_credit": "executed"}).intervention_budget is None
     assert TrainConfig.from_record({**layer, "constraint_objective": "fixed"}).intervention_budget is None
     assert TrainConfig.from_record({**layer, "intervention_budget": None}).intervention_budget is None
+    # recorded since the sixth defaults, an unset intervention_cost counted nothing: no budget to migrate
+    assert TrainConfig.from_record(layer, defaults=6).intervention_budget is None
+    assert TrainConfig.from_record({**layer, "intervention_cost": True}, defaults=6).intervention_budget == pytest.approx(0.03)

@@ -12,7 +12,7 @@ import torch
 
 from s3formal import CompiledSpec, load_spec
 from s3formal.errors import ConfigError
-from s3formal.rl.config import TrainConfig, inert_fields, resolve
+from s3formal.rl.config import DEFAULTS_VERSION, TrainConfig, inert_fields, resolve
 from s3formal.rl.safety_layer import SafetyLayer
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -136,10 +136,11 @@ def test_system3_calibrates_the_depth_after_each_rollout(tmp_path: Path) -> None
     assert torch.equal(state["algorithm"]["layer_depth"], depth)
 
 
-def test_runs_recorded_before_the_fifth_defaults_keep_the_one_step_margin(tmp_path: Path) -> None:
+def test_runs_recorded_before_the_fifth_and_sixth_defaults_keep_what_they_ran(tmp_path: Path) -> None:
     """A run records the generation of its defaults (config.json's ``defaults``). One recorded before 5,
-    with ``lookahead_calibration`` unset, ran the one-step margin: read back it keeps it (and a sweep sees
-    it as stale against today's default), while a run recorded since reads the new default."""
+    with ``lookahead_calibration`` unset, ran the one-step margin, and one recorded before 6 counted the
+    corrections and did not teach them: read back it keeps what it ran (and a sweep sees it as stale
+    against today's defaults), while a run recorded since reads the new defaults."""
     import json
 
     from s3formal.experiments.runner import stale_fields
@@ -158,12 +159,18 @@ def test_runs_recorded_before_the_fifth_defaults_keep_the_one_step_margin(tmp_pa
            "num_steps": 32, "total_steps": 128, "checkpoint_every": 1}
     train(TrainConfig(out=str(out), **cfg), stop_after=1)  # type: ignore[arg-type]
     meta = json.loads((out / "config.json").read_text())
-    assert meta["defaults"] >= 5
+    assert meta["defaults"] == DEFAULTS_VERSION == 7
     job = {"kind": "train", "dir": str(out), "config": cfg}
     assert stale_fields(job) == []
+    meta["defaults"] = 5  # as a run recorded under the fifth configuration: it counted the corrections
+    (out / "config.json").write_text(json.dumps(meta))
+    assert stale_fields(job) == ["correction_imitation", "intervention_cost"]
     del meta["defaults"]  # as a run recorded before the fifth configuration
     (out / "config.json").write_text(json.dumps(meta))
     # (and before the sixth: an unset multiplier bound, which read unbounded; this record has today's 5)
-    assert stale_fields(job) == ["lookahead_calibration"]
+    assert stale_fields(job) == ["correction_imitation", "intervention_cost", "lookahead_calibration"]
     res = train(TrainConfig(out=str(out), **cfg), resume=True)  # type: ignore[arg-type]
     assert not res.algorithm.filter.depth_calibrated  # type: ignore[union-attr]
+    # and it resumes with what its unset fields meant then: the corrections counted, not taught
+    assert res.algorithm.cfg.intervention_cost is True  # type: ignore[attr-defined]
+    assert res.algorithm.cfg.correction_imitation == 0.0  # type: ignore[attr-defined]
