@@ -287,7 +287,8 @@ class TrainConfig:
             d["lagrangian_upper_bound"] = 100.0 if d.get("lagrange") == "pid" else math.inf
         # before 7, an unset intervention_cost was on wherever it acted and an unset correction_imitation off
         if (defaults or 4) < 7:
-            if d.get("intervention_cost") is None and _counted_corrections({**d, "intervention_cost": True}, ran):
+            counted = _counted_corrections({**d, "intervention_cost": True}, ran)
+            if d.get("intervention_cost") is None and counted:
                 d["intervention_cost"] = True
             if d.get("correction_imitation") is None and _proposals_credited(d, ran):
                 d["correction_imitation"] = 0.0

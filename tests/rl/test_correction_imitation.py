@@ -121,7 +121,8 @@ def test_records_from_before_the_sixth_defaults_read_it_off() -> None:
     executed = {**rec, "lookahead_credit": "executed"}
     assert TrainConfig.from_record(executed, defaults=5).correction_imitation is None
     assert TrainConfig.from_record({**rec, "method": "ppo"}, defaults=5).correction_imitation is None
-    assert TrainConfig.from_record({**rec, "correction_imitation": 2.0}, defaults=5).correction_imitation == 2.0
+    kept = TrainConfig.from_record({**rec, "correction_imitation": 2.0}, defaults=5)
+    assert kept.correction_imitation == 2.0
     new = TrainConfig.from_record(rec, ran="project", defaults=6)
     assert new.correction_imitation is None and imitation_weight(new) == 1.0
     assert imitation_weight(TrainConfig(correction_imitation=0.0)) == 0.0

@@ -190,14 +190,14 @@ def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Pa
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        ({"intervention_budget": 0.01}, r"intervention_budget: must be a number in \[1 - satisfaction_target, 1\] = \[0.03, 1\]"),
-        ({"intervention_budget": 1.5}, "intervention_budget: must be a number in"),
-        ({"intervention_budget": True}, "intervention_budget: must be a number in"),
-        ({"intervention_budget": 0.2, "intervention_cost": False}, "intervention_budget: acts only where intervention_cost = true"),
-        ({"intervention_budget": 0.2, "intervention_cost": None}, "intervention_budget: acts only where intervention_cost = true"),
+        ({"intervention_budget": 0.01}, r"{B}must be a number in \[1 - satisfaction_target, 1\] = \[0.03"),
+        ({"intervention_budget": 1.5}, "{B}must be a number in"),
+        ({"intervention_budget": True}, "{B}must be a number in"),
+        ({"intervention_budget": 0.2, "intervention_cost": False}, "{B}acts only where intervention_cost ="),
+        ({"intervention_budget": 0.2, "intervention_cost": None}, "{B}acts only where intervention_cost ="),
         ({"intervention_budget": 0.2, "lookahead": "off"}, "intervention_cost: counts a look-ahead"),
         ({"intervention_budget": 0.2, "method": "ppo-lag"}, "intervention_cost: acts on System III"),
-        ({"intervention_budget": 0.5, "satisfaction_target": 1.0}, "intervention_budget: satisfaction_target = 1 gives the"),
+        ({"intervention_budget": 0.5, "satisfaction_target": 1.0}, "{B}satisfaction_target = 1 gives the"),
     ],
 )
 def test_the_intervention_budget_is_refused_where_it_would_not_act(
@@ -207,7 +207,7 @@ def test_the_intervention_budget_is_refused_where_it_would_not_act(
     ``intervention_cost = true`` itself is refused first)."""
     base: dict[str, object] = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3",
                                "out": str(tmp_path), "intervention_cost": True}
-    with pytest.raises(ConfigError, match=f"^{message}"):
+    with pytest.raises(ConfigError, match="^" + message.replace("{B}", "intervention_budget: ")):
         resolve(TrainConfig(**{**base, **extra}))  # type: ignore[arg-type]
     assert resolve(TrainConfig(**{**base, "intervention_budget": 0.2})).intervention_budget == 0.2  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="^intervention_budget: lookahead = 'auto' runs no filter"):
@@ -239,4 +239,5 @@ def test_the_default_budget_and_the_records_from_before_it() -> None:
     assert TrainConfig.from_record({**layer, "intervention_budget": None}).intervention_budget is None
     # recorded since the sixth defaults, an unset intervention_cost counted nothing: no budget to migrate
     assert TrainConfig.from_record(layer, defaults=6).intervention_budget is None
-    assert TrainConfig.from_record({**layer, "intervention_cost": True}, defaults=6).intervention_budget == pytest.approx(0.03)
+    counted = TrainConfig.from_record({**layer, "intervention_cost": True}, defaults=6)
+    assert counted.intervention_budget == pytest.approx(0.03)
