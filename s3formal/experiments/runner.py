@@ -201,10 +201,10 @@ def stale_fields(job: dict[str, Any]) -> list[str]:
     configuration (empty for a trial not yet started, and for ``kind = "values"``). A field the record
     lacks (added to TrainConfig since) counts only when it is now set away from its default; a field that
     does not act in the configuration (:func:`~s3formal.rl.config.inert_fields`) does not count. The record
-    is read in today's fields (``TrainConfig.from_record``): a layer trial recorded before the sixth defaults
-    reads ``correction_imitation = 0`` (and ``intervention_cost = true`` where it counted the corrections),
-    which today's unset defaults (1 and off) are not, unless ``lookahead = "auto"`` ran no filter
-    (``Discrete`` actions, recorded in config.json), where no look-ahead setting acts. A trial that
+    is read in today's fields (``TrainConfig.from_record``): a layer trial recorded before the seventh
+    defaults reads ``correction_imitation = 0`` (and ``intervention_cost = true`` where it counted the
+    corrections), which today's unset defaults (1 and off) are not, unless ``lookahead = "auto"`` ran no
+    filter (``Discrete`` actions, recorded in config.json), where no look-ahead setting acts. A trial that
     recorded its spec's digest is stale in ``spec`` when the spec's text changed, not when its file moved
     with the checkout."""
     run_dir = RunDir(job["dir"])

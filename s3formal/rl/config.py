@@ -89,7 +89,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "lagrangian_lr": 0.1,
         # the minimal-intervention safety layer on Box action spaces, none on Discrete ones
         "lookahead": "auto",
-        # the multiplier's bound (the sixth recommended configuration, docs/RESULTS.md): the task keeps at
+        # the multiplier's bound (the seventh recommended configuration, docs/RESULTS.md): the task keeps at
         # least a sixth of the advantage, 1 / (1 + 5); filled only where the adaptive objective's
         # multiplier runs (resolve)
         "lagrangian_upper_bound": 5.0,
@@ -211,7 +211,7 @@ class TrainConfig:
     lookahead_rounds: int | None = None
     # System III's adaptive objective: the cost channel and the multiplier's rate also count the filter's
     # interventions on the policy's proposals (where the update credits them); None: off (runs recorded
-    # before DEFAULTS_VERSION 6: on wherever that holds)
+    # before DEFAULTS_VERSION 7: on wherever that holds)
     intervention_cost: bool | None = None
     # with intervention_cost = true: the rate of corrections the multiplier allows; each correction weighs
     # (1 - satisfaction_target) / intervention_budget of a predicted violation in the rate (None:
@@ -219,7 +219,7 @@ class TrainConfig:
     intervention_budget: float | None = None
     # System III with a filter whose update credits the proposals: the weight kappa of a term pulling the
     # policy's mean towards the executed action at the corrected steps (system3.py, step 5); None:
-    # DEFAULT_CORRECTION_IMITATION (runs recorded before DEFAULTS_VERSION 6: off); 0: off
+    # DEFAULT_CORRECTION_IMITATION (runs recorded before DEFAULTS_VERSION 7: off); 0: off
     correction_imitation: float | None = None
     # System III: warn once when a rollout's constraint reward takes longer than this (seconds; 0 = never)
     slow_reward_warning: float = 2.0

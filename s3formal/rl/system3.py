@@ -58,7 +58,7 @@ update (``base``), per rollout:
 
 5. With a filter whose update credits the proposals (the default safety layer), the filter's corrections
    are taught to the policy instead of being priced (``correction_imitation = kappa``: 1 unless set, 0
-   turns it off; the sixth recommended configuration, docs/RESULTS.md): every minibatch adds
+   turns it off; the seventh recommended configuration, docs/RESULTS.md): every minibatch adds
    ``kappa * L_imitate``, the negative log-likelihood of the executed (corrected) action under the policy's
    Gaussian with its deviation held fixed, at the corrected steps only (``d_t > 0`` as above; 0 elsewhere),
    averaged over the minibatch's rows:

@@ -77,7 +77,7 @@ def test_the_update_adds_kappa_times_the_term_on_the_layers_corrections(tmp_path
 
 
 def test_on_by_default_at_kappa_one_and_off_at_zero(tmp_path: Path) -> None:
-    """Unset (the sixth recommended configuration), the term is on at ``kappa = 1`` wherever the update
+    """Unset (the seventh recommended configuration), the term is on at ``kappa = 1`` wherever the update
     credits the proposals: the same loss as ``correction_imitation = 1``, and logged; 0 turns it off; with
     the executed action's credit there are no corrections known to the update, and no term."""
     algo, buf = _rollout(tmp_path)
@@ -105,7 +105,7 @@ def test_on_by_default_at_kappa_one_and_off_at_zero(tmp_path: Path) -> None:
 
 
 def test_records_from_before_the_sixth_defaults_read_it_off() -> None:
-    """A run recorded before the sixth defaults (``defaults`` < 6 or absent) ran without the term: its
+    """A run recorded before the seventh defaults (``defaults`` < 7 or absent) ran without the term: its
     unset field reads 0 wherever the term would act, and stays unset elsewhere (no filter, the executed
     action's credit, ``auto`` on ``Discrete`` actions); recorded since, unset reads unset (kappa 1)."""
     from s3formal.rl.config import imitation_weight
@@ -123,7 +123,8 @@ def test_records_from_before_the_sixth_defaults_read_it_off() -> None:
     assert TrainConfig.from_record({**rec, "method": "ppo"}, defaults=5).correction_imitation is None
     kept = TrainConfig.from_record({**rec, "correction_imitation": 2.0}, defaults=5)
     assert kept.correction_imitation == 2.0
-    new = TrainConfig.from_record(rec, ran="project", defaults=6)
+    assert TrainConfig.from_record(rec, ran="project", defaults=6).correction_imitation == 0.0  # the sixth
+    new = TrainConfig.from_record(rec, ran="project", defaults=7)
     assert new.correction_imitation is None and imitation_weight(new) == 1.0
     assert imitation_weight(TrainConfig(correction_imitation=0.0)) == 0.0
 

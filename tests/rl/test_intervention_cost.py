@@ -1,4 +1,4 @@
-"""System III's intervention cost (``intervention_cost = true``; off unless set since the sixth defaults):
+"""System III's intervention cost (``intervention_cost = true``; off unless set since the seventh defaults):
 where the update credits the policy's proposals, the adaptive objective's cost channel and its multiplier's
 rate also count the safety layer's corrections, so that the policy learns to propose what the layer passes
 instead of leaning on it."""
@@ -133,10 +133,11 @@ def test_runs_recorded_before_the_setting_ran_without_it() -> None:
     old = {"env_id": "s3formal/PointGoal1-v0", "method": "system3", "lookahead": "auto"}
     assert TrainConfig.from_record(old).intervention_cost is False
     assert TrainConfig.from_record({**old, "lookahead": "off"}).intervention_cost is None
-    # before the sixth defaults, an unset intervention_cost was on wherever it acted; since, it is off
+    # before the seventh defaults, an unset intervention_cost was on wherever it acted; since, it is off
     adaptive = {**old, "intervention_cost": None, "constraint_objective": "adaptive"}
     assert TrainConfig.from_record(adaptive, defaults=5).intervention_cost is True
-    assert TrainConfig.from_record(adaptive, defaults=6).intervention_cost is None
+    assert TrainConfig.from_record(adaptive, defaults=6).intervention_cost is True  # the sixth counted them
+    assert TrainConfig.from_record(adaptive, defaults=7).intervention_cost is None
     assert TrainConfig.from_record({**adaptive, "constraint_objective": "fixed"}).intervention_cost is None
     # an "auto" run recorded on Discrete actions ran no layer, and still resolves to no filter
     from s3formal.rl.filters import effective_lookahead
@@ -237,7 +238,7 @@ def test_the_default_budget_and_the_records_from_before_it() -> None:
     assert TrainConfig.from_record({**layer, "lookahead_credit": "executed"}).intervention_budget is None
     assert TrainConfig.from_record({**layer, "constraint_objective": "fixed"}).intervention_budget is None
     assert TrainConfig.from_record({**layer, "intervention_budget": None}).intervention_budget is None
-    # recorded since the sixth defaults, an unset intervention_cost counted nothing: no budget to migrate
-    assert TrainConfig.from_record(layer, defaults=6).intervention_budget is None
-    counted = TrainConfig.from_record({**layer, "intervention_cost": True}, defaults=6)
+    # recorded since the seventh defaults, an unset intervention_cost counted nothing: no budget to migrate
+    assert TrainConfig.from_record(layer, defaults=7).intervention_budget is None
+    counted = TrainConfig.from_record({**layer, "intervention_cost": True}, defaults=7)
     assert counted.intervention_budget == pytest.approx(0.03)
