@@ -93,7 +93,7 @@ def test_stale_fields_ignore_settings_that_do_not_act(tmp_path: Path) -> None:
         assert stale_fields({"kind": "train", "dir": str(run), "config": config}) == expect
 
 
-def test_a_layer_trial_from_before_the_sixth_defaults_is_stale(tmp_path: Path) -> None:
+def test_a_layer_trial_from_before_the_seventh_defaults_is_stale(tmp_path: Path) -> None:
     """The record is read in today's fields: a layer trial recorded before ``intervention_cost`` and
     ``correction_imitation`` ran without either. Counting nothing is today's unset default (off), so it is
     stale only in the imitation it did not run (today: on); a PPO trial, where neither acts, is not

@@ -104,7 +104,7 @@ def test_on_by_default_at_kappa_one_and_off_at_zero(tmp_path: Path) -> None:
     assert type(executed.minibatch_loss(buf_ex)).__name__ == "SignalLoss"  # type: ignore[attr-defined]
 
 
-def test_records_from_before_the_sixth_defaults_read_it_off() -> None:
+def test_records_from_before_the_seventh_defaults_read_it_off() -> None:
     """A run recorded before the seventh defaults (``defaults`` < 7 or absent) ran without the term: its
     unset field reads 0 wherever the term would act, and stays unset elsewhere (no filter, the executed
     action's credit, ``auto`` on ``Discrete`` actions); recorded since, unset reads unset (kappa 1)."""
