@@ -30,8 +30,8 @@ update (``base``), per rollout:
      takes the penalised advantage ``A = (std(A^R) - lambda (A^C - mean A^C) / sigma_C) / (1 + lambda)``
      (``sigma_C`` the running deviation of the cost advantages over the run), with
      ``w = constraint_weight * lambda / (1 + lambda)``. With a filter whose corrections the update credits
-     to the proposals and ``intervention_cost = true`` (off unless set; the fifth recommended
-     configuration's default), the cost is ``c_t = max(1 - r_c,t, d_t)``, ``d_t`` the
+     to the proposals and ``intervention_cost = true`` (off unless set since the seventh defaults; on
+     unless set from the third to the sixth), the cost is ``c_t = max(1 - r_c,t, d_t)``, ``d_t`` the
      correction's size (:meth:`System3.interventions`), and a corrected step counts
      ``(1 - satisfaction_target) / intervention_budget`` of a violation in the rate (the budget 0.1 by
      default), so that the corrections alone are held at ``intervention_budget``.
