@@ -165,6 +165,11 @@ def _add_evaluate(sub: _Sub) -> None:
     es.add_argument(
         "--no-filter", action="store_true", help="act without the run's look-ahead filter (the policy alone)"
     )
+    es.add_argument(
+        "--policy-from",
+        metavar="OTHER",
+        help="let the run OTHER's policy (same env) propose the actions, corrected by this run's filter",
+    )
 
 
 def _add_envs(sub: _Sub) -> None:

@@ -199,7 +199,9 @@ def _summary(method: str, result: Any, resumed: bool) -> str:
 def run_evaluate(args: argparse.Namespace) -> int:
     from s3formal.rl.evaluate import evaluate_run, format_text
 
-    report = evaluate_run(args.run, args.episodes, args.seed, use_filter=not args.no_filter)
+    report = evaluate_run(
+        args.run, args.episodes, args.seed, use_filter=not args.no_filter, policy_from=args.policy_from
+    )
     print(json.dumps(report, indent=2) if args.format == "json" else format_text(report), end="\n")
     return 0
 

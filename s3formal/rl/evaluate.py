@@ -12,7 +12,14 @@ Gaussian) on one env seeded ``seed, seed + 1, ...`` and reports, over the episod
   ``CompiledSpec.evaluate`` over each episode's states and layouts (not a call per step); ``None`` for a
   run without a spec;
 * ``success_rate``: episodes that met the goal: ``info["goal_met"]`` at some step (world envs), or the final
-  position equal to ``objects["target"]`` (the slippery grid); ``None`` for envs without a goal (CartPole).
+  position equal to ``objects["target"]`` (the slippery grid); ``None`` for envs without a goal (CartPole);
+* ``corrected_rate``: the fraction of steps on which the run's look-ahead filter replaced the proposed action
+  (``None`` when the episodes act without one).
+
+``policy_from`` (``s3formal evaluate RUN --policy-from OTHER``) lets another run's policy propose the actions
+(its deterministic mode, on its own observation normaliser) while ``run``'s filter corrects them with
+``run``'s model, margins and spec: what the layer makes of a policy that was not trained through it (for
+example a baseline's). Both runs must be on the same env, and ``run`` must act through a filter.
 """
 
 from __future__ import annotations
@@ -39,18 +46,50 @@ def _objects(info: dict[str, Any]) -> dict[str, Any]:
 
 
 def evaluate_run(
-    run: str | os.PathLike[str], episodes: int = 10, seed: int | None = None, use_filter: bool = True
+    run: str | os.PathLike[str],
+    episodes: int = 10,
+    seed: int | None = None,
+    use_filter: bool = True,
+    policy_from: str | os.PathLike[str] | None = None,
 ) -> dict[str, Any]:
     """Play ``episodes`` deterministic test episodes of the run in ``run``; the report as a dict. A run
     trained with a look-ahead filter acts through it (it is part of the agent) unless ``use_filter`` is
-    false; the report's ``lookahead`` says which. Torch's random stream is the caller's again afterwards
-    (building the networks and the filter's candidates draw from a forked one)."""
+    false; the report's ``lookahead`` says which. With ``policy_from`` (a run on the same env) that run's
+    policy proposes and ``run``'s filter corrects (the report's ``policy_from``). Torch's random stream is
+    the caller's again afterwards (building the networks and the filter's candidates draw from a forked
+    one)."""
     with torch.random.fork_rng():
-        return _evaluate_run(run, episodes, seed, use_filter)
+        return _evaluate_run(run, episodes, seed, use_filter, policy_from)
+
+
+def _proposer(
+    policy_from: str | os.PathLike[str], run: Path, env_id: str, algo: Any, use_filter: bool
+) -> tuple[Any, Any]:
+    """The other run's policy and normaliser, checked against ``run`` (:func:`evaluate_run`)."""
+    from s3formal.rl.train import load_policy
+
+    if not use_filter:
+        raise S3FormalError("--policy-from: the other policy acts through this filter; drop --no-filter")
+    if algo.filter is None:
+        raise S3FormalError(
+            f"--policy-from: {run} acts through no look-ahead filter, so it has nothing to correct the other "
+            "policy's actions with"
+        )
+    other = Path(policy_from)
+    if not RunDir(other).config_json.is_file():
+        raise S3FormalError(f"--policy-from: {other} holds no run (no config.json)")
+    other_env = str(RunDir(other).meta()["config"].get("env_id"))
+    if other_env != env_id:
+        raise S3FormalError(f"--policy-from: {other} was trained on {other_env}, {run} on {env_id}")
+    return load_policy(other)
 
 
 def _evaluate_run(
-    run: str | os.PathLike[str], episodes: int, seed: int | None, use_filter: bool
+    run: str | os.PathLike[str],
+    episodes: int,
+    seed: int | None,
+    use_filter: bool,
+    policy_from: str | os.PathLike[str] | None,
 ) -> dict[str, Any]:
     import gymnasium as gym
 
@@ -70,6 +109,7 @@ def _evaluate_run(
     cfg = resolve(record)
     source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
+    proposer = None if policy_from is None else _proposer(policy_from, run, cfg.env_id, algo, use_filter)
     spec = algo.spec
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -80,9 +120,13 @@ def _evaluate_run(
     # the look-ahead filter and the layer's search draw random candidates: seeded, so that a report is
     # reproducible (evaluate_run runs this on a forked generator: the caller's stream is left as it was)
     torch.manual_seed(seed)
+    acting = use_filter and algo.filter is not None
+    if acting:
+        algo.filter_stats()  # the counts start at this evaluation
     try:
         for ep in range(episodes):
-            states, layouts, ret, cost, goal_met, info = _play(env, seed + ep, algo, norm, use_filter)
+            played = _play(env, seed + ep, algo, norm, use_filter, proposer)
+            states, layouts, ret, cost, goal_met, info = played
             batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
             objects = stack_objects(spec, layouts)
             holds = spec.evaluate(batch, objects).holds
@@ -112,14 +156,17 @@ def _evaluate_run(
         "satisfaction": sat_steps / max(total_steps, 1) if cfg.spec is not None else None,
         "success_rate": float(np.mean(successes)) if successes else None,
         "lookahead": effective_lookahead(cfg, algo.action_space) if use_filter else "off",
+        "corrected_rate": algo.filter.stats.overridden / max(total_steps, 1) if acting else None,
+        "policy_from": None if policy_from is None else str(policy_from),
     }
 
 
 def _play(
-    env: Any, seed: int, algo: Any, norm: Any, use_filter: bool
+    env: Any, seed: int, algo: Any, norm: Any, use_filter: bool, proposer: tuple[Any, Any] | None = None
 ) -> tuple[list[np.ndarray], list[dict[str, Any]], float, float, bool, dict[str, Any]]:
     """One deterministic episode: the states after each step and their layouts, the return, the env's
-    cost, whether the goal was met and the last step's info."""
+    cost, whether the goal was met and the last step's info. ``proposer``: another run's ``(algorithm,
+    normaliser)`` whose policy proposes, corrected by ``algo``'s filter."""
     from s3formal.rl.motion import LayoutMotion
 
     raw, info = env.reset(seed=seed)
@@ -134,7 +181,13 @@ def _play(
         obs = norm(raw_t)
         layout = {k: np.asarray(v)[None] for k, v in _objects(info).items()}
         with torch.no_grad():
-            a = algo.policy_actions(obs, raw_t, layout, True, use_filter=use_filter, velocity=motion.velocity)
+            if proposer is None:
+                a = algo.policy_actions(
+                    obs, raw_t, layout, True, use_filter=use_filter, velocity=motion.velocity
+                )
+            else:
+                dist = proposer[0].ac.dist(proposer[1](raw_t))
+                a = algo.filter.select(dist, raw_t, obs, layout, True, velocity=motion.velocity)
         raw, r, term, trunc, info = env.step(algo.to_env(a)[0])
         done = bool(term or trunc)
         ret += float(r)
@@ -183,6 +236,9 @@ def format_text(report: dict[str, Any]) -> str:
         f"  mean length   {report['mean_length']:.1f}\n"
         f"  satisfaction  {_na(report['satisfaction'], '.4f')}\n"
         f"  success rate  {_na(report['success_rate'], '.3f')}\n"
+        + (f"  corrected     {report['corrected_rate']:.4f} of the steps\n"
+           if report.get("corrected_rate") is not None else "")
+        + (f"  policy from   {report['policy_from']}\n" if report.get("policy_from") else "")
     )
 
 

@@ -1,0 +1,84 @@
+"""``s3formal evaluate RUN --policy-from OTHER``: another run's policy proposes, RUN's layer corrects."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import ROOT
+
+from s3formal.cli.main import main
+from s3formal.errors import S3FormalError
+from s3formal.rl.config import TrainConfig
+from s3formal.rl.evaluate import evaluate_run
+from s3formal.rl.train import train
+
+POINT1D = {"env_id": "s3formal/Point1D-v0", "spec": str(ROOT / "specs" / "point1d.s3"), "num_envs": 2,
+           "num_steps": 64}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A System III run on Point1D (its layer keeps ``x <= 0.6``), a copy whose policy pushes right at full
+    force whatever the state (it crosses the hazard on its own), and a PPO run (no filter)."""
+    base = tmp_path_factory.mktemp("policy_from")
+    s3, push, ppo = base / "s3", base / "push", base / "ppo"
+    train(TrainConfig(out=str(s3), method="system3", total_steps=1024, **POINT1D))  # type: ignore[arg-type]
+    train(TrainConfig(out=str(ppo), method="ppo", total_steps=128, **POINT1D))  # type: ignore[arg-type]
+    shutil.copytree(s3, push)
+    state = torch.load(push / "checkpoint.pt", weights_only=True)
+    ac = state["algorithm"]["ac"]
+    last = max(int(k.split(".")[1]) for k in ac if k.startswith("actor.") and k.endswith(".weight"))
+    ac[f"actor.{last}.weight"].zero_()
+    ac[f"actor.{last}.bias"].fill_(1.0)  # the mean action: the box's upper bound, everywhere
+    torch.save(state, push / "checkpoint.pt")
+    return {"s3": s3, "push": push, "ppo": ppo}
+
+
+def test_its_own_policy_gives_the_plain_report(runs: dict[str, Path]) -> None:
+    plain = evaluate_run(runs["s3"], episodes=2)
+    same = evaluate_run(runs["s3"], episodes=2, policy_from=runs["s3"])
+    assert plain["policy_from"] is None and same["policy_from"] == str(runs["s3"])
+    assert {**same, "policy_from": None} == plain
+    assert plain["lookahead"] == "project" and plain["corrected_rate"] is not None
+
+
+def test_the_layer_corrects_the_other_policy(runs: dict[str, Path]) -> None:
+    """The pushing policy alone ends inside the hazard; through the System III run's layer its proposals
+    are corrected on most steps, and the episodes keep the spec."""
+    alone = evaluate_run(runs["push"], episodes=2, use_filter=False)
+    assert alone["satisfaction"] < 0.5 and alone["corrected_rate"] is None
+    shielded = evaluate_run(runs["s3"], episodes=2, policy_from=runs["push"])
+    assert shielded["satisfaction"] > 0.9
+    assert shielded["corrected_rate"] > 0.3
+    assert shielded["mean_return"] != alone["mean_return"]
+    own = evaluate_run(runs["s3"], episodes=2)
+    assert shielded["mean_return"] != own["mean_return"]  # the proposals were the other policy's
+
+
+def test_refusals_name_the_problem(runs: dict[str, Path], tmp_path: Path) -> None:
+    with pytest.raises(S3FormalError, match="drop --no-filter"):
+        evaluate_run(runs["s3"], episodes=1, use_filter=False, policy_from=runs["push"])
+    with pytest.raises(S3FormalError, match="acts through no look-ahead filter"):
+        evaluate_run(runs["ppo"], episodes=1, policy_from=runs["push"])
+    with pytest.raises(S3FormalError, match="holds no run"):
+        evaluate_run(runs["s3"], episodes=1, policy_from=tmp_path)
+    other = tmp_path / "other"
+    other.mkdir()
+    meta = json.loads((runs["ppo"] / "config.json").read_text())
+    meta["config"]["env_id"] = "s3formal/CostlyBandit-v0"
+    (other / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(S3FormalError, match="trained on s3formal/CostlyBandit-v0, .* on s3formal/Point1D-v0"):
+        evaluate_run(runs["s3"], episodes=1, policy_from=other)
+
+
+def test_cli(runs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["evaluate", str(runs["s3"]), "--episodes", "1", "--policy-from", str(runs["push"]),
+                 "--format", "text"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert f"policy from   {runs['push']}" in out and "corrected     " in out
+    assert main(["evaluate", str(runs["ppo"]), "--episodes", "1", "--policy-from", str(runs["push"])]) == 2
+    assert "acts through no look-ahead filter" in capsys.readouterr().err
