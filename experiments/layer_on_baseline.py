@@ -12,7 +12,8 @@ row's trials kept their checkpoints, it reports:
   of steps where the layer would correct its action (its prediction over the horizon violates the spec),
   where a real violation follows within the horizon, and the two kinds of disagreement.
 
-Writes ``SWEEP/layer_on_baseline.json`` and prints one line per trial.
+Writes ``SWEEP/layer_on_baseline.json`` after each trial (rows of an earlier run on other trials are kept)
+and prints one line per trial.
 """
 
 from __future__ import annotations
@@ -85,8 +86,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
     ap.add_argument("--envs", default="PointGoal1,PointGoal1Moving,CarGoal1,CarGoal1Moving")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    trials, rows = args.sweep / "trials", []
-    out = args.sweep / "layer_on_baseline.json"
+    trials, out = args.sweep / "trials", args.sweep / "layer_on_baseline.json"
+    kept = json.loads(out.read_text()) if out.is_file() else []  # earlier rows, replaced when remeasured
+    rows: list[dict[str, Any]] = []
     runs = [(int(p.name.rsplit("__s", 1)[1]), env, p) for env in args.envs.split(",")
             for p in trials.glob(f"{args.policy}__{env}__s*")]  # fmt: skip
     for seed, env, policy_run in sorted(runs, key=lambda r: r[0]):  # seed by seed, every env
@@ -106,7 +108,9 @@ def main(argv: list[str] | None = None) -> list[dict[str, Any]]:
             f"{own['satisfaction']:.3f} (corrected {own['corrected_rate']:.3f}); {row['foresight']}",
             flush=True,
         )
-        out.write_text(json.dumps(rows, indent=1) + "\n")  # after each trial: a stopped run keeps them
+        done = {(r["env"], r["seed"]) for r in rows}
+        merged = [r for r in kept if (r["env"], r["seed"]) not in done] + rows
+        out.write_text(json.dumps(merged, indent=1) + "\n")  # after each trial: a stopped run keeps them
     return rows
 
 
