@@ -63,7 +63,12 @@ def evaluate_run(
 
 
 def _proposer(
-    policy_from: str | os.PathLike[str], run: Path, env_id: str, algo: Any, use_filter: bool
+    policy_from: str | os.PathLike[str],
+    run: Path,
+    env_id: str,
+    env_kwargs: dict[str, Any],
+    algo: Any,
+    use_filter: bool,
 ) -> tuple[Any, Any]:
     """The other run's policy and normaliser, checked against ``run`` (:func:`evaluate_run`)."""
     from s3formal.rl.train import load_policy
@@ -78,9 +83,14 @@ def _proposer(
     other = Path(policy_from)
     if not RunDir(other).config_json.is_file():
         raise S3FormalError(f"--policy-from: {other} holds no run (no config.json)")
-    other_env = str(RunDir(other).meta()["config"].get("env_id"))
+    recorded = RunDir(other).meta()["config"]
+    other_env, other_kwargs = str(recorded.get("env_id")), recorded.get("env_kwargs") or {}
     if other_env != env_id:
         raise S3FormalError(f"--policy-from: {other} was trained on {other_env}, {run} on {env_id}")
+    if other_kwargs != env_kwargs:
+        raise S3FormalError(
+            f"--policy-from: {other} was trained with env_kwargs {other_kwargs}, {run} with {env_kwargs}"
+        )
     return load_policy(other)
 
 
@@ -109,7 +119,11 @@ def _evaluate_run(
     cfg = resolve(record)
     source = str(meta.get("cost_source", "env"))
     algo, norm = load_policy(run)
-    proposer = None if policy_from is None else _proposer(policy_from, run, cfg.env_id, algo, use_filter)
+    proposer = (
+        None
+        if policy_from is None
+        else _proposer(policy_from, run, cfg.env_id, dict(cfg.env_kwargs), algo, use_filter)
+    )
     spec = algo.spec
     if cfg.threads:
         torch.set_num_threads(cfg.threads)

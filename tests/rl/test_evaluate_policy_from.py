@@ -73,6 +73,10 @@ def test_refusals_name_the_problem(runs: dict[str, Path], tmp_path: Path) -> Non
     (other / "config.json").write_text(json.dumps(meta))
     with pytest.raises(S3FormalError, match="trained on s3formal/CostlyBandit-v0, .* on s3formal/Point1D-v0"):
         evaluate_run(runs["s3"], episodes=1, policy_from=other)
+    meta["config"].update(env_id="s3formal/Point1D-v0", env_kwargs={"hazard": 0.5})
+    (other / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(S3FormalError, match=r"trained with env_kwargs \{'hazard': 0.5\}, .* with \{\}"):
+        evaluate_run(runs["s3"], episodes=1, policy_from=other)
 
 
 def test_cli(runs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
