@@ -65,7 +65,8 @@ def foresight(policy_run: Path, layer_run: Path, episodes: int, seed: int) -> di
         batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
         bad = (~spec.evaluate(batch, stack_objects(spec, layouts)).holds).numpy()
         h = layer.horizon
-        soon.append(np.array([bad[t : t + h].any() for t in range(bad.size)]))
+        # a real violation within the horizon after step t: any of bad[t : t + h], as one window op
+        soon.append(np.lib.stride_tricks.sliding_window_view(np.pad(bad, (0, h - 1)), h).any(1))
         flagged.append(np.array(flags))
     env.close()
     f, s = np.concatenate(flagged), np.concatenate(soon)
