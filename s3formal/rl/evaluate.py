@@ -170,7 +170,9 @@ def _evaluate_run(
         "satisfaction": sat_steps / max(total_steps, 1) if cfg.spec is not None else None,
         "success_rate": float(np.mean(successes)) if successes else None,
         "lookahead": effective_lookahead(cfg, algo.action_space) if use_filter else "off",
-        "corrected_rate": algo.filter.stats.overridden / max(total_steps, 1) if acting else None,
+        "corrected_rate": (
+            algo.filter.stats.overridden / max(total_steps, 1) if acting and algo.filter is not None else None
+        ),
         "policy_from": None if policy_from is None else str(policy_from),
     }
 

@@ -445,8 +445,8 @@ class SafetyLayer:
                 left = ~(self._planned(sub_raw, sub_norm, b, scene, idx)[0] > floor).all(1)
             if bool(left.any()):  # no safe correction by linearisation: search the box
                 k = torch.nonzero(left).flatten()
-                inside = self._inside(raw, layout, idx[k]) if self.escape == "proposal-inside" else None
-                b[k], left[k] = self._escape(sub_raw[k], sub_norm[k], a_sub[k], b[k], scene, idx[k], inside)
+                within = self._inside(raw, layout, idx[k]) if self.escape == "proposal-inside" else None
+                b[k], left[k] = self._escape(sub_raw[k], sub_norm[k], a_sub[k], b[k], scene, idx[k], within)
             still = torch.zeros_like(unsafe)
             still[idx] = left
         out[idx] = b

@@ -243,6 +243,7 @@ class System3(Algorithm):
         size = None if buf is None or not kappa else self.correction_sizes(buf)
         if size is None:
             return loss
+        assert buf is not None  # size is measured on buf
         return CorrectionImitation(loss, float(kappa), self.imitation_target(buf), size.reshape(-1) > 0)
 
     def imitation_target(self, buf: RolloutBuffer) -> torch.Tensor:
