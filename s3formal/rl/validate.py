@@ -213,8 +213,8 @@ def _check_lookahead_buffer(out: TrainConfig) -> None:
     v = out.lookahead_buffer
     if v is None:
         return
-    number = isinstance(v, (int, float)) and not isinstance(v, bool)
-    if v != "step" and not (number and isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+    number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+    if v != "step" and not number:
         raise ConfigError(f"lookahead_buffer: must be 'step' or a number >= 0, got {v!r}")
     _layer_only(out, "lookahead_buffer")
     if out.lookahead_margin is not None:
