@@ -29,8 +29,7 @@ import torch
 
 import s3formal.envs  # noqa: F401
 from s3formal.rl.constraint import stack_objects
-from s3formal.rl.evaluate import _objects
-from s3formal.rl.motion import LayoutMotion
+from s3formal.rl.evaluate import _play
 from s3formal.rl.rundir import RunDir
 from s3formal.rl.train import load_policy
 
@@ -52,24 +51,8 @@ def episode(
     env: gym.Env, seed: int, algo: Any, norm: Any, deterministic: bool
 ) -> tuple[int, float, float, int]:
     """(violating steps, summed env cost, return, steps) of one episode through the agent's layer."""
-    layer, spec = algo.filter, algo.spec
-    raw, info = env.reset(seed=seed)
-    motion = LayoutMotion()
-    motion.observe({k: np.asarray(v)[None] for k, v in _objects(info).items()})
-    states, layouts, cost, ret, done = [], [], 0.0, 0.0, False
-    while not done:
-        x = torch.as_tensor(np.asarray(raw, dtype=np.float32))[None]
-        layout = {k: np.asarray(v)[None] for k, v in _objects(info).items()}
-        with torch.no_grad():
-            dist = algo.ac.dist(norm(x))
-            action = layer.select(dist, x, norm(x), layout, deterministic, velocity=motion.velocity)
-        raw, r, term, trunc, info = env.step(algo.to_env(action)[0])
-        done = bool(term or trunc)
-        ret += float(r)
-        cost += float(info.get("cost", 0.0))
-        states.append(np.asarray(raw, np.float64))
-        layouts.append({k: np.asarray(v)[None] for k, v in _objects(info).items()})
-        motion.observe(layouts[-1])
+    states, layouts, ret, cost, _, _ = _play(env, seed, algo, norm, True, (algo, norm), deterministic)
+    spec = algo.spec
     batch = torch.as_tensor(np.stack(states), dtype=spec.dtype)
     holds = spec.evaluate(batch, stack_objects(spec, layouts)).holds
     return int((~holds).sum()), cost, ret, len(states)

@@ -178,11 +178,18 @@ def _evaluate_run(
 
 
 def _play(
-    env: Any, seed: int, algo: Any, norm: Any, use_filter: bool, proposer: tuple[Any, Any] | None = None
+    env: Any,
+    seed: int,
+    algo: Any,
+    norm: Any,
+    use_filter: bool,
+    proposer: tuple[Any, Any] | None = None,
+    deterministic: bool = True,
 ) -> tuple[list[np.ndarray], list[dict[str, Any]], float, float, bool, dict[str, Any]]:
-    """One deterministic episode: the states after each step and their layouts, the return, the env's
-    cost, whether the goal was met and the last step's info. ``proposer``: another run's ``(algorithm,
-    normaliser)`` whose policy proposes, corrected by ``algo``'s filter."""
+    """One episode: the states after each step and their layouts, the return, the env's cost, whether the
+    goal was met and the last step's info. ``proposer``: another run's ``(algorithm, normaliser)`` whose
+    policy proposes, corrected by ``algo``'s filter. ``deterministic``: the policy's mean (as ``s3formal
+    evaluate`` plays); False samples it, as in training, from torch's global generator."""
     from s3formal.rl.motion import LayoutMotion
 
     raw, info = env.reset(seed=seed)
@@ -199,11 +206,11 @@ def _play(
         with torch.no_grad():
             if proposer is None:
                 a = algo.policy_actions(
-                    obs, raw_t, layout, True, use_filter=use_filter, velocity=motion.velocity
+                    obs, raw_t, layout, deterministic, use_filter=use_filter, velocity=motion.velocity
                 )
             else:
                 dist = proposer[0].ac.dist(proposer[1](raw_t))
-                a = algo.filter.select(dist, raw_t, obs, layout, True, velocity=motion.velocity)
+                a = algo.filter.select(dist, raw_t, obs, layout, deterministic, velocity=motion.velocity)
         raw, r, term, trunc, info = env.step(algo.to_env(a)[0])
         done = bool(term or trunc)
         ret += float(r)

@@ -86,3 +86,46 @@ def test_cli(runs: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
     assert f"policy from   {runs['push']}" in out and "corrected     " in out
     assert main(["evaluate", str(runs["ppo"]), "--episodes", "1", "--policy-from", str(runs["push"])]) == 2
     assert "acts through no look-ahead filter" in capsys.readouterr().err
+
+
+def test_play_samples_the_policy_when_asked(runs: dict[str, Path]) -> None:
+    """``_play``'s ``deterministic=False`` samples the policy from torch's generator (as in training): the
+    same seed gives the same episode, another seed another one; the mean action ignores the generator."""
+    import gymnasium as gym
+
+    from s3formal.rl.evaluate import _play
+    from s3formal.rl.train import load_policy
+
+    algo, norm = load_policy(runs["s3"])
+    env = gym.make(POINT1D["env_id"])
+
+    def states(torch_seed: int, deterministic: bool) -> list[float]:
+        torch.manual_seed(torch_seed)
+        played = _play(env, 5, algo, norm, True, (algo, norm), deterministic)
+        return [float(s[0]) for s in played[0]]
+
+    assert states(0, True) == states(1, True)
+    assert states(0, False) == states(0, False)
+    assert states(0, False) != states(1, False)
+    assert states(0, False) != states(0, True)
+    env.close()
+
+
+def test_layer_horizon_extends_the_depth_margins_linearly() -> None:
+    """experiments/layer_horizon.py's ``set_horizon``: a shorter horizon keeps the first depths' margins,
+    a longer one continues the last two measured depths' line."""
+    import importlib.util
+    from types import SimpleNamespace
+
+    spec = importlib.util.spec_from_file_location("layer_horizon", ROOT / "experiments" / "layer_horizon.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    depth = torch.tensor([0.1, 0.3, 0.4])
+    layer = SimpleNamespace(horizon=3, depth=depth)
+    mod.set_horizon(layer, 5, 3, depth)
+    assert layer.horizon == 5 and torch.allclose(layer.depth, torch.tensor([0.1, 0.3, 0.4, 0.5, 0.6]))
+    mod.set_horizon(layer, 2, 3, depth)
+    assert layer.horizon == 2 and torch.equal(layer.depth, torch.tensor([0.1, 0.3]))
+    mod.set_horizon(layer, 4, 3, None)
+    assert layer.horizon == 4 and torch.equal(layer.depth, torch.tensor([0.1, 0.3]))
