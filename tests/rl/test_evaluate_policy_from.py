@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 from pathlib import Path
+from typing import Any
 
 import pytest
 import torch
@@ -111,16 +112,23 @@ def test_play_samples_the_policy_when_asked(runs: dict[str, Path]) -> None:
     env.close()
 
 
-def test_layer_horizon_extends_the_depth_margins_linearly() -> None:
-    """experiments/layer_horizon.py's ``set_horizon``: a shorter horizon keeps the first depths' margins,
-    a longer one continues the last two measured depths' line."""
+def _layer_horizon() -> Any:
+    """experiments/layer_horizon.py as a module (the experiments folder is no package)."""
     import importlib.util
-    from types import SimpleNamespace
 
     spec = importlib.util.spec_from_file_location("layer_horizon", ROOT / "experiments" / "layer_horizon.py")
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
+    return mod
+
+
+def test_layer_horizon_extends_the_depth_margins_linearly() -> None:
+    """experiments/layer_horizon.py's ``set_horizon``: a shorter horizon keeps the first depths' margins,
+    a longer one continues the last two measured depths' line."""
+    from types import SimpleNamespace
+
+    mod = _layer_horizon()
     depth = torch.tensor([0.1, 0.3, 0.4])
     layer = SimpleNamespace(horizon=3, depth=depth)
     mod.set_horizon(layer, 5, 3, depth)
@@ -129,3 +137,19 @@ def test_layer_horizon_extends_the_depth_margins_linearly() -> None:
     assert layer.horizon == 2 and torch.equal(layer.depth, torch.tensor([0.1, 0.3]))
     mod.set_horizon(layer, 4, 3, None)
     assert layer.horizon == 4 and torch.equal(layer.depth, torch.tensor([0.1, 0.3]))
+
+
+def test_layer_horizon_reports_each_horizon(
+    runs: dict[str, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The script on a System III run: one JSON line, per horizon the violating steps, the return and the
+    layer's rates; a run without a layer is refused."""
+    mod = _layer_horizon()
+    assert mod.main([str(runs["s3"]), "--episodes", "1", "--horizons", "3,6"]) == 0
+    row = json.loads(capsys.readouterr().out)
+    assert row["trial"] == runs["s3"].name and set(row) >= {"H3", "H6"}
+    for h in ("H3", "H6"):
+        assert row[h]["violating_steps"] >= 0 and 0.0 <= row[h]["satisfaction"] <= 1.0
+        assert 0.0 <= row[h]["override_rate"] <= 1.0 and "return" in row[h]
+    assert mod.main([str(runs["ppo"]), "--episodes", "1"]) == 1
+    assert "no safety layer" in capsys.readouterr().err
