@@ -100,15 +100,16 @@ def test_play_samples_the_policy_when_asked(runs: dict[str, Path]) -> None:
     algo, norm = load_policy(runs["s3"])
     env = gym.make(POINT1D["env_id"])
 
-    def states(torch_seed: int, deterministic: bool) -> list[float]:
+    def states(torch_seed: int, deterministic: bool, proposer: Any) -> list[float]:
         torch.manual_seed(torch_seed)
-        played = _play(env, 5, algo, norm, True, (algo, norm), deterministic)
+        played = _play(env, 5, algo, norm, True, proposer, deterministic)
         return [float(s[0]) for s in played[0]]
 
-    assert states(0, True) == states(1, True)
-    assert states(0, False) == states(0, False)
-    assert states(0, False) != states(1, False)
-    assert states(0, False) != states(0, True)
+    for proposer in (None, (algo, norm)):  # its own policy, and a proposer's (here the same one)
+        assert states(0, True, proposer) == states(1, True, proposer)
+        assert states(0, False, proposer) == states(0, False, proposer)
+        assert states(0, False, proposer) != states(1, False, proposer)
+        assert states(0, False, proposer) != states(0, True, proposer)
     env.close()
 
 
