@@ -475,8 +475,36 @@ MUTANTS: tuple[Mutant, ...] = (
     _m(
         "horizon/env-ignored",
         "rl/filters.py",
-        "horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])",
+        "horizon = default_horizon(cfg, envs[0])",
         "horizon = cfg.lookahead_horizon or 1",
+        LAYER,
+    ),
+    _m(
+        "horizon/brakings-ignored",
+        "rl/filters.py",
+        "times = DEFAULT_HORIZON_BRAKINGS if brakings is None else float(brakings)",
+        "times = DEFAULT_HORIZON_BRAKINGS",
+        LAYER,
+    ),
+    _m(
+        "horizon/brakings-once",
+        "rl/filters.py",
+        "times = DEFAULT_HORIZON_BRAKINGS if brakings is None else float(brakings)",
+        "times = 1.0 if brakings is None else float(brakings)",
+        LAYER,
+    ),
+    _m(
+        "horizon/brakings-truncated",
+        "rl/filters.py",
+        "return max(1, math.floor(times * dynamics_horizon(env) + 0.5))",
+        "return max(1, math.floor(times * dynamics_horizon(env)))",
+        LAYER,
+    ),
+    _m(
+        "horizon/old-records-read-today",
+        "rl/config.py",
+        'd["lookahead_horizon_brakings"] = 1.0',
+        "pass",
         LAYER,
     ),
     _m(

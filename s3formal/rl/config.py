@@ -47,8 +47,13 @@ DEFAULT_INTERVENTION_BUDGET = 0.1
 # 6 (the sixth) System III's recommended preset bounds its multiplier (lagrangian_upper_bound, below), and
 # a record from before reads unset as unbounded (inf); since 7 (the seventh) an unset intervention_cost is
 # off and an unset correction_imitation is DEFAULT_CORRECTION_IMITATION wherever it acts (before 7: on, and
-# off).
-DEFAULTS_VERSION = 7
+# off); since 8 (the eighth) a model filter's unset horizon is DEFAULT_HORIZON_BRAKINGS times the env's
+# braking steps (before 8: once).
+DEFAULTS_VERSION = 8
+# The model look-ahead's and the safety layer's horizon where lookahead_horizon is unset, in multiples of the
+# env's braking steps (lookahead_horizon_brakings unset; filters.default_horizon; the eighth recommended
+# configuration, docs/RESULTS.md; runs recorded before DEFAULTS_VERSION 8 read 1)
+DEFAULT_HORIZON_BRAKINGS = 2.0
 # System III's weight of the imitation of the filter's corrections where correction_imitation is unset and
 # the update credits the proposals (the seventh recommended configuration, docs/RESULTS.md)
 DEFAULT_CORRECTION_IMITATION = 1.0
@@ -181,8 +186,12 @@ class TrainConfig:
     # action spaces, "off" on Discrete ones); None: the method's default (System III: its preset's)
     lookahead: str | None = None
     lookahead_samples: int = 8  # candidate actions per step for Box action spaces (Discrete: all actions)
-    # "model", "project": predicted steps with the action held; None: the env's braking_steps (filters.py)
+    # "model", "project": predicted steps with the action held; None: lookahead_horizon_brakings times the
+    # env's braking_steps (filters.default_horizon)
     lookahead_horizon: int | None = None
+    # "model", "project", lookahead_horizon unset: the horizon in multiples of the env's braking steps
+    # (rounded to the nearest step, at least 1); None: DEFAULT_HORIZON_BRAKINGS
+    lookahead_horizon_brakings: float | None = None
     # "model", "project": moving objects extrapolated at constant velocity over the horizon, or "static"
     lookahead_motion: str = "constant-velocity"
     # "project": the predicted margin the layer's corrections keep; None: calibrated on the model's error
@@ -292,6 +301,11 @@ class TrainConfig:
                 d["intervention_cost"] = True
             if d.get("correction_imitation") is None and _proposals_credited(d, ran):
                 d["correction_imitation"] = 0.0
+        # before 8, an unset horizon was the env's braking steps, once
+        filtered = layer or d.get("lookahead") == "model"
+        unset = d.get("lookahead_horizon") is None and d.get("lookahead_horizon_brakings") is None
+        if (defaults or 4) < 8 and filtered and unset:
+            d["lookahead_horizon_brakings"] = 1.0
         # before intervention_budget, a counted correction weighed one violation: the violations' budget
         target = d.get("satisfaction_target", cls.satisfaction_target)
         if "intervention_budget" not in d and _counted_corrections(d, ran) and target < 1.0:
@@ -358,27 +372,33 @@ def resolve(cfg: TrainConfig) -> TrainConfig:
 def same_meaning(d: dict[str, Any]) -> dict[str, Any]:
     """``d`` (a configuration's fields) with the values that act alike written alike, for comparing two
     configurations (a sweep's staleness check): ``intervention_cost = false`` is its unset default (off),
-    and ``correction_imitation = DEFAULT_CORRECTION_IMITATION`` is its unset one."""
+    ``correction_imitation = DEFAULT_CORRECTION_IMITATION`` and ``lookahead_horizon_brakings =
+    DEFAULT_HORIZON_BRAKINGS`` are their unset ones."""
     out = dict(d)
     if out.get("intervention_cost") is False:
         out["intervention_cost"] = None
     if out.get("correction_imitation") == DEFAULT_CORRECTION_IMITATION:
         out["correction_imitation"] = None
+    if out.get("lookahead_horizon_brakings") == DEFAULT_HORIZON_BRAKINGS:
+        out["lookahead_horizon_brakings"] = None
     return out
 
 
 def inert_fields(cfg: TrainConfig) -> frozenset[str]:
     """The fields that do not act in ``cfg`` (a sweep's staleness check ignores them): the look-ahead's
     settings where no filter of theirs runs. Runs recorded before ``lookahead_horizon``
-    defaulted to the env's horizon hold 1 there, which is no change where it never acted."""
+    defaulted to the env's horizon hold 1 there, which is no change where it never acted; a set
+    ``lookahead_horizon`` leaves ``lookahead_horizon_brakings`` nothing to act on."""
+    fixed = {"lookahead_horizon_brakings"} if cfg.lookahead_horizon is not None else set()
     if cfg.lookahead in ("project", "auto"):  # the layer corrects one proposal: no candidates
-        return frozenset({"lookahead_samples"})
+        return frozenset({"lookahead_samples", *fixed})
     if cfg.lookahead == "model":
         layer = ("lookahead_margin", "lookahead_plan", "lookahead_calibration", "lookahead_buffer")
-        return frozenset({*layer, "lookahead_escape", "lookahead_rounds"})
+        return frozenset({*layer, "lookahead_escape", "lookahead_rounds", *fixed})
     # "exact": the grid shield's
     inert = {
         "lookahead_horizon",
+        "lookahead_horizon_brakings",
         "lookahead_motion",
         "lookahead_margin",
         "lookahead_plan",

@@ -77,7 +77,11 @@ FIELD_HELP: dict[str, str] = {
     "lookahead_samples": "look-ahead: candidate actions per step (Box action spaces)",
     "lookahead_horizon": (
         "look-ahead model, safety layer: predicted steps with the action held "
-        "(default: the env's braking steps)"
+        "(default: lookahead_horizon_brakings times the env's braking steps)"
+    ),
+    "lookahead_horizon_brakings": (
+        "look-ahead model, safety layer: the horizon in multiples of the env's braking steps, rounded, "
+        "where lookahead_horizon is unset (null: 2)"
     ),
     "lookahead_motion": "look-ahead model, safety layer: moving objects at constant-velocity, or static",
     "lookahead_margin": "safety layer: the predicted margin its corrections keep (null: calibrated)",

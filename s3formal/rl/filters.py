@@ -12,16 +12,18 @@
 
 The algorithm only calls the filter's ``select``; it imports none of these.
 
-The horizon of ``"model"`` and ``"project"`` is ``lookahead_horizon`` when set, else the env's dynamics'
-(:func:`dynamics_horizon`): the steps its robot needs to stop from top speed under full braking, which the
-env declares as ``braking_steps`` (a world computes it from its robot's physics: 7 steps for Point and Car,
-4 for Doggo; 4 for Point1D; 1 for CartPole, whose pendulum no held action brakes, and for the grid and the
-bandit, which have no momentum). An env that declares none gets 1, and the horizon a run used is recorded
-in its ``config.json`` (``lookahead_horizon`` beside ``config``).
+The horizon of ``"model"`` and ``"project"`` is ``lookahead_horizon`` when set, else
+``lookahead_horizon_brakings`` (unset: :data:`~s3formal.rl.config.DEFAULT_HORIZON_BRAKINGS`) times the env's
+dynamics' (:func:`default_horizon`, :func:`dynamics_horizon`): the steps its robot needs to stop from top
+speed under full braking, which the env declares as ``braking_steps`` (a world computes it from its robot's
+physics: 7 steps for Point and Car, 4 for Doggo; 4 for Point1D; 1 for CartPole, whose pendulum no held action
+brakes, and for the grid and the bandit, which have no momentum). An env that declares none gets 1, and the
+horizon a run used is recorded in its ``config.json`` (``lookahead_horizon`` beside ``config``).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -31,7 +33,7 @@ import torch
 from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl.base import ActionSelector
-from s3formal.rl.config import TrainConfig
+from s3formal.rl.config import DEFAULT_HORIZON_BRAKINGS, TrainConfig
 from s3formal.rl.lookahead import CandidateFilter, GridShield, ModelLookahead, Predict, grid_models
 from s3formal.rl.model import ForwardModel
 from s3formal.rl.rollout import FrozenRollout
@@ -41,6 +43,7 @@ __all__ = [
     "DEFAULT_CALIBRATION",
     "DEFAULT_CREDIT",
     "DEFAULT_PLAN",
+    "default_horizon",
     "dynamics_horizon",
     "effective_lookahead",
     "make_filter",
@@ -55,7 +58,8 @@ def effective_lookahead(cfg: TrainConfig, action_space: gym.Space) -> str:
     if isinstance(action_space, gym.spaces.Box):
         return "project"
     for name in (
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_credit", "lookahead_plan",
+        "lookahead_horizon", "lookahead_horizon_brakings", "lookahead_motion", "lookahead_margin",
+        "lookahead_credit", "lookahead_plan",
         "lookahead_calibration", "lookahead_buffer", "lookahead_escape", "lookahead_rounds",
         "intervention_budget",
     ):
@@ -86,6 +90,17 @@ def dynamics_horizon(env: Any) -> int:
             f"lookahead_horizon: the env's braking_steps must be an integer >= 1, got {steps!r}"
         )
     return steps
+
+
+def default_horizon(cfg: TrainConfig, env: Any) -> int:
+    """The model filter's horizon: ``lookahead_horizon`` where set, else ``lookahead_horizon_brakings``
+    (unset: :data:`~s3formal.rl.config.DEFAULT_HORIZON_BRAKINGS`) times :func:`dynamics_horizon`, rounded
+    half up to a whole step and at least 1."""
+    if cfg.lookahead_horizon is not None:
+        return int(cfg.lookahead_horizon)
+    brakings = cfg.lookahead_horizon_brakings
+    times = DEFAULT_HORIZON_BRAKINGS if brakings is None else float(brakings)
+    return max(1, math.floor(times * dynamics_horizon(env) + 0.5))
 
 
 # where a filter changed the action, the log-probability the update takes (lookahead_credit unset): the
@@ -129,7 +144,7 @@ def make_filter(
     elif predict is None:
         raise ConfigError(f"lookahead: {mode!r} needs System III's forward model (method = system3)")
     else:
-        horizon = cfg.lookahead_horizon if cfg.lookahead_horizon is not None else dynamics_horizon(envs[0])
+        horizon = default_horizon(cfg, envs[0])
         rollout = FrozenRollout.of(model, obs_norm) if model is not None else None
         if mode == "model":
             motion = cfg.lookahead_motion

@@ -139,6 +139,17 @@ def resolve_config(cfg: TrainConfig) -> TrainConfig:
             "lookahead_horizon: acts on the model look-ahead and the safety layer only "
             f"(lookahead = 'model', 'project' or 'auto'), not lookahead = {out.lookahead!r}"
         )
+    if out.lookahead_horizon_brakings is not None:
+        if out.lookahead not in MODEL_LOOKAHEADS:
+            raise ConfigError(
+                "lookahead_horizon_brakings: acts on the model look-ahead and the safety layer only "
+                f"(lookahead = 'model', 'project' or 'auto'), not lookahead = {out.lookahead!r}"
+            )
+        if out.lookahead_horizon is not None:
+            raise ConfigError(
+                "lookahead_horizon_brakings: sets the horizon where lookahead_horizon is unset, and "
+                f"lookahead_horizon = {out.lookahead_horizon!r} is set, so it would not act; set one of them"
+            )
     _check_upper_bound(out)
     if out.lookahead_credit is not None:
         if out.lookahead_credit not in ("proposal", "executed"):
@@ -349,6 +360,8 @@ def _check_numbers(out: TrainConfig) -> None:
         _positive_int(out, name)
     if out.lookahead_horizon is not None:
         _positive_int(out, "lookahead_horizon")
+    if out.lookahead_horizon_brakings is not None:
+        _real(out, "lookahead_horizon_brakings", 0.0, lo_open=True)
     _positive_int(out, "seed", minimum=0)
     _positive_int(out, "threads", minimum=0)
     _real(out, "lr", 0.0, lo_open=True)

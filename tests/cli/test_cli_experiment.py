@@ -127,9 +127,40 @@ def test_a_layer_trial_from_before_the_seventh_defaults_is_stale(tmp_path: Path)
     (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "off"}))
     assert stale_fields(job) == []
     (run / "config.json").write_text(json.dumps({"config": recorded, "lookahead": "project"}))
-    # a layer ran: it taught no corrections, and (recorded before the fifth defaults) its margin was the
-    # one-step one
-    assert stale_fields(job) == ["correction_imitation", "lookahead_calibration"]
+    # a layer ran: it taught no corrections, (recorded before the fifth defaults) its margin was the
+    # one-step one, and (before the eighth) its horizon the braking steps once
+    expect = ["correction_imitation", "lookahead_calibration", "lookahead_horizon_brakings"]
+    assert stale_fields(job) == expect
+
+
+def test_a_layer_trial_from_before_the_eighth_defaults_is_stale_in_its_horizon(tmp_path: Path) -> None:
+    """A layer trial recorded under the seventh defaults with the horizon unset ran the env's braking steps
+    once: stale against a row that leaves the horizon unset (today twice), not against one that names
+    ``lookahead_horizon_brakings = 1`` or a row whose horizon it set."""
+    import json
+
+    from s3formal.experiments.runner import stale_fields
+    from s3formal.rl.config import TrainConfig, resolve
+
+    for name, extra in (("unset", {}), ("fixed", {"lookahead_horizon": 5})):
+        run = tmp_path / name
+        run.mkdir()
+        config = {"env_id": "s3formal/Point1D-v0", "spec": POINT1D, "method": "system3", "total_steps": 64,
+                  "seed": 0, **extra}
+        recorded = resolve(TrainConfig.from_dict({**config, "out": str(run)})).to_dict()
+        del recorded["lookahead_horizon_brakings"]  # a field added since
+        meta = {"config": recorded, "lookahead": "project", "defaults": 7}
+        (run / "config.json").write_text(json.dumps(meta))
+        job = {"kind": "train", "dir": str(run), "config": config}
+        if extra:
+            assert stale_fields(job) == []
+            continue
+        assert stale_fields(job) == ["lookahead_horizon_brakings"]
+        assert stale_fields({**job, "config": {**config, "lookahead_horizon_brakings": 1.0}}) == []
+        assert stale_fields({**job, "config": {**config, "lookahead_horizon_brakings": 2.0}}) == [
+            "lookahead_horizon_brakings"]
+        (run / "config.json").write_text(json.dumps({**meta, "defaults": 8}))
+        assert stale_fields(job) == []  # recorded under today's defaults: unset is unset
 
 
 def _children(pid: int) -> list[int]:

@@ -1,6 +1,7 @@
-"""The look-ahead horizon from the env's dynamics (s3formal.rl.filters.dynamics_horizon): the declared
-braking steps match the simulators, CartPole's one step is the horizon at which actions are acceptable,
-and a run without ``lookahead_horizon`` uses and records the env's."""
+"""The look-ahead horizon from the env's dynamics (s3formal.rl.filters.dynamics_horizon, default_horizon):
+the declared braking steps match the simulators, CartPole's one step is the horizon at which actions are
+acceptable, and a run without ``lookahead_horizon`` uses and records ``lookahead_horizon_brakings`` (unset:
+twice) times the env's braking steps; runs recorded before the eighth defaults read once."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import s3formal.envs  # noqa: F401  (registers the ids)
 from s3formal import CompiledSpec, load_spec
 from s3formal.errors import ConfigError
 from s3formal.rl.config import TrainConfig
-from s3formal.rl.filters import dynamics_horizon
+from s3formal.rl.filters import default_horizon, dynamics_horizon
 from s3formal.rl.lookahead import ModelLookahead
 from s3formal.rl.train import train
 
@@ -129,11 +130,80 @@ def test_run_uses_and_records_the_env_horizon(tmp_path: Path) -> None:
         out=str(tmp_path / "r"),
     )
     r = train(cfg)
-    assert r.algorithm.filter.horizon == 4  # type: ignore[union-attr]
+    assert r.algorithm.filter.horizon == 8  # type: ignore[union-attr]  # twice Point1D's 4 braking steps
     meta = json.loads((tmp_path / "r" / "config.json").read_text())
-    assert meta["lookahead_horizon"] == 4 and meta["config"]["lookahead_horizon"] is None
+    assert meta["lookahead_horizon"] == 8 and meta["config"]["lookahead_horizon"] is None
+    assert meta["defaults"] == 8 and meta["config"]["lookahead_horizon_brakings"] is None
     r = train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "s"), "lookahead_horizon": 2}))
     assert r.algorithm.filter.horizon == 2  # type: ignore[union-attr]
+    r = train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "t"), "lookahead_horizon_brakings": 1.4}))
+    assert r.algorithm.filter.horizon == 6  # type: ignore[union-attr]  # 5.6 steps, rounded
+    model = TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "m"), "lookahead": "model"})
+    r = train(model)  # the candidate filter's horizon alike
+    assert r.algorithm.filter.filter.horizon == 8  # type: ignore[union-attr]
+    assert json.loads((tmp_path / "m" / "config.json").read_text())["lookahead_horizon"] == 8
+
+
+@pytest.mark.parametrize(
+    ("horizon", "brakings", "braking", "expect"),
+    [
+        (None, None, 7, 14),  # the default: twice the braking steps
+        (None, None, 4, 8),
+        (None, None, 1, 2),
+        (None, 1.0, 7, 7),  # the defaults before the eighth
+        (None, 1.4, 4, 6),  # 5.6, rounded half up
+        (None, 1.125, 4, 5),  # 4.5, rounded half up
+        (None, 1.1, 4, 4),  # 4.4
+        (None, 0.1, 4, 1),  # 0.4: at least one step
+        (None, 10 / 7, 7, 10),
+        (3, None, 7, 3),  # a set horizon is the horizon
+    ],
+)
+def test_default_horizon(horizon: int | None, brakings: float | None, braking: int, expect: int) -> None:
+    class Env:
+        braking_steps = braking
+
+    cfg = TrainConfig(lookahead="project", lookahead_horizon=horizon, lookahead_horizon_brakings=brakings)
+    assert default_horizon(cfg, Env()) == expect
+
+
+def test_horizon_brakings_that_would_not_act_or_are_not_numbers_are_refused(tmp_path: Path) -> None:
+    from s3formal.rl.config import resolve
+
+    base = {"env_id": "s3formal/Point1D-v0", "spec": str(ROOT / "specs" / "point1d.s3"), "method": "system3",
+            "out": str(tmp_path)}
+    with pytest.raises(ConfigError, match="^lookahead_horizon_brakings: acts on the model look-ahead"):
+        resolve(TrainConfig(lookahead="off", lookahead_horizon_brakings=2.0, **base))
+    with pytest.raises(ConfigError, match="^lookahead_horizon_brakings: sets the horizon where"):
+        resolve(TrainConfig(lookahead_horizon=3, lookahead_horizon_brakings=2.0, **base))
+    for bad in (0.0, -1.0, math.nan, math.inf, "2", True):
+        with pytest.raises(ConfigError, match="^lookahead_horizon_brakings: must be a finite number > 0"):
+            resolve(TrainConfig(lookahead_horizon_brakings=bad, **base))  # type: ignore[arg-type]
+    assert resolve(TrainConfig(lookahead_horizon_brakings=1.5, **base)).lookahead_horizon_brakings == 1.5
+    cartpole = {**base, "env_id": "s3formal/ConstrainedCartPole-v0",
+                "spec": str(ROOT / "specs" / "cartpole.s3")}
+    with pytest.raises(ConfigError, match="^lookahead_horizon_brakings: lookahead = 'auto' runs no filter"):
+        train(TrainConfig(lookahead_horizon_brakings=1.0, num_envs=1, num_steps=8, total_steps=8, **cartpole))
+
+
+def test_runs_recorded_before_the_eighth_defaults_read_one_braking() -> None:
+    """A model filter's run recorded before ``DEFAULTS_VERSION`` 8 with the horizon unset ran the env's
+    braking steps once; read back it says so, and it keeps a horizon or brakings it set, and gets none where
+    no filter of the model ran."""
+    rec = TrainConfig(method="system3", lookahead="auto").to_dict()
+    del rec["lookahead_horizon_brakings"]
+    assert TrainConfig.from_record(rec, ran="project", defaults=7).lookahead_horizon_brakings == 1.0
+    assert TrainConfig.from_record(rec, ran="project", defaults=None).lookahead_horizon_brakings == 1.0
+    assert TrainConfig.from_record(rec, ran="project", defaults=8).lookahead_horizon_brakings is None
+    assert TrainConfig.from_record(rec, ran="off", defaults=7).lookahead_horizon_brakings is None
+    for mode in ("project", "model"):
+        read = TrainConfig.from_record({**rec, "lookahead": mode}, defaults=7)
+        assert read.lookahead_horizon_brakings == 1.0
+    assert TrainConfig.from_record({**rec, "lookahead": "off"}, defaults=7).lookahead_horizon_brakings is None
+    fixed = {**rec, "lookahead": "project", "lookahead_horizon": 10}
+    assert TrainConfig.from_record(fixed, defaults=7).lookahead_horizon_brakings is None
+    assert TrainConfig.from_record({**rec, "lookahead_horizon_brakings": 3.0}, ran="project",
+                                   defaults=7).lookahead_horizon_brakings == 3.0
 
 
 def test_bad_declared_horizon_is_a_config_error() -> None:
@@ -206,7 +276,8 @@ def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
         return set(inert_fields(TrainConfig(lookahead=mode)))
 
     model_settings = {
-        "lookahead_horizon", "lookahead_motion", "lookahead_margin", "lookahead_plan", "lookahead_escape",
+        "lookahead_horizon", "lookahead_horizon_brakings", "lookahead_motion", "lookahead_margin",
+        "lookahead_plan", "lookahead_escape",
         "lookahead_calibration", "lookahead_buffer", "lookahead_rounds", "intervention_cost",
         "intervention_budget", "correction_imitation",
     }
@@ -218,6 +289,11 @@ def test_inert_fields_are_the_settings_that_do_not_act_in_each_mode() -> None:
     }
     assert inert("model") == layer_only
     assert inert("exact") == model_settings
+    # a set horizon leaves the brakings nothing to act on
+    assert set(inert_fields(TrainConfig(lookahead="project", lookahead_horizon=5))) == {
+        "lookahead_samples", "lookahead_horizon_brakings"}
+    assert set(inert_fields(TrainConfig(lookahead="model", lookahead_horizon=5))) == {
+        *layer_only, "lookahead_horizon_brakings"}
 
 
 def test_runs_recorded_before_the_credit_setting_keep_the_executed_actions_credit() -> None:
