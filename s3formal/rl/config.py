@@ -51,9 +51,11 @@ DEFAULT_INTERVENTION_BUDGET = 0.1
 # braking steps (before 8: once).
 DEFAULTS_VERSION = 8
 # The model look-ahead's and the safety layer's horizon where lookahead_horizon is unset, in multiples of the
-# env's braking steps (lookahead_horizon_brakings unset; filters.default_horizon; the eighth recommended
-# configuration, docs/RESULTS.md; runs recorded before DEFAULTS_VERSION 8 read 1)
-DEFAULT_HORIZON_BRAKINGS = 2.0
+# env's braking steps (lookahead_horizon_brakings unset; filters.default_horizon): 10 steps on Point and Car
+# (7 braking steps), the ninth choice's horizon10 and the eighth recommended configuration (docs/RESULTS.md);
+# 6 on Doggo and Point1D (4), 1 where the env has no momentum (1). Runs recorded before DEFAULTS_VERSION 8
+# read 1.
+DEFAULT_HORIZON_BRAKINGS = 10 / 7
 # System III's weight of the imitation of the filter's corrections where correction_imitation is unset and
 # the update credits the proposals (the seventh recommended configuration, docs/RESULTS.md)
 DEFAULT_CORRECTION_IMITATION = 1.0

@@ -81,7 +81,7 @@ FIELD_HELP: dict[str, str] = {
     ),
     "lookahead_horizon_brakings": (
         "look-ahead model, safety layer: the horizon in multiples of the env's braking steps, rounded, "
-        "where lookahead_horizon is unset (null: 2)"
+        "where lookahead_horizon is unset (null: 10/7, 10 steps on Point and Car)"
     ),
     "lookahead_motion": "look-ahead model, safety layer: moving objects at constant-velocity, or static",
     "lookahead_margin": "safety layer: the predicted margin its corrections keep (null: calibrated)",

@@ -1,7 +1,7 @@
 """The look-ahead horizon from the env's dynamics (s3formal.rl.filters.dynamics_horizon, default_horizon):
 the declared braking steps match the simulators, CartPole's one step is the horizon at which actions are
 acceptable, and a run without ``lookahead_horizon`` uses and records ``lookahead_horizon_brakings`` (unset:
-twice) times the env's braking steps; runs recorded before the eighth defaults read once."""
+10/7) times the env's braking steps, rounded; runs recorded before the eighth defaults read once."""
 
 from __future__ import annotations
 
@@ -130,32 +130,33 @@ def test_run_uses_and_records_the_env_horizon(tmp_path: Path) -> None:
         out=str(tmp_path / "r"),
     )
     r = train(cfg)
-    assert r.algorithm.filter.horizon == 8  # type: ignore[union-attr]  # twice Point1D's 4 braking steps
+    assert r.algorithm.filter.horizon == 6  # type: ignore[union-attr]  # 10/7 of Point1D's 4 braking steps
     meta = json.loads((tmp_path / "r" / "config.json").read_text())
-    assert meta["lookahead_horizon"] == 8 and meta["config"]["lookahead_horizon"] is None
+    assert meta["lookahead_horizon"] == 6 and meta["config"]["lookahead_horizon"] is None
     assert meta["defaults"] == 8 and meta["config"]["lookahead_horizon_brakings"] is None
     r = train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "s"), "lookahead_horizon": 2}))
     assert r.algorithm.filter.horizon == 2  # type: ignore[union-attr]
-    r = train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "t"), "lookahead_horizon_brakings": 1.4}))
-    assert r.algorithm.filter.horizon == 6  # type: ignore[union-attr]  # 5.6 steps, rounded
+    r = train(TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "t"), "lookahead_horizon_brakings": 2.4}))
+    assert r.algorithm.filter.horizon == 10  # type: ignore[union-attr]  # 9.6 steps, rounded
     model = TrainConfig(**{**cfg.__dict__, "out": str(tmp_path / "m"), "lookahead": "model"})
     r = train(model)  # the candidate filter's horizon alike
-    assert r.algorithm.filter.filter.horizon == 8  # type: ignore[union-attr]
-    assert json.loads((tmp_path / "m" / "config.json").read_text())["lookahead_horizon"] == 8
+    assert r.algorithm.filter.filter.horizon == 6  # type: ignore[union-attr]
+    assert json.loads((tmp_path / "m" / "config.json").read_text())["lookahead_horizon"] == 6
 
 
 @pytest.mark.parametrize(
     ("horizon", "brakings", "braking", "expect"),
     [
-        (None, None, 7, 14),  # the default: twice the braking steps
-        (None, None, 4, 8),
-        (None, None, 1, 2),
+        (None, None, 7, 10),  # the default: 10/7 of the braking steps, rounded (Point, Car)
+        (None, None, 4, 6),  # 5.71 (Doggo, Point1D)
+        (None, None, 1, 1),  # 1.43 (no momentum)
+        (None, None, 14, 20),
+        (None, 2.0, 7, 14),
         (None, 1.0, 7, 7),  # the defaults before the eighth
         (None, 1.4, 4, 6),  # 5.6, rounded half up
         (None, 1.125, 4, 5),  # 4.5, rounded half up
         (None, 1.1, 4, 4),  # 4.4
         (None, 0.1, 4, 1),  # 0.4: at least one step
-        (None, 10 / 7, 7, 10),
         (3, None, 7, 3),  # a set horizon is the horizon
     ],
 )
