@@ -501,6 +501,14 @@ MUTANTS: tuple[Mutant, ...] = (
         LAYER,
     ),
     _m(
+        "horizon/stale-default-is-not-unset",
+        "rl/config.py",
+        """    if out.get("lookahead_horizon_brakings") == DEFAULT_HORIZON_BRAKINGS:
+        out["lookahead_horizon_brakings"] = None""",
+        "",
+        (("tests/cli/test_cli_experiment.py",),),
+    ),
+    _m(
         "horizon/old-records-read-today",
         "rl/config.py",
         'd["lookahead_horizon_brakings"] = 1.0',

@@ -161,6 +161,8 @@ def test_a_layer_trial_from_before_the_eighth_defaults_is_stale_in_its_horizon(t
             "lookahead_horizon_brakings"]
         (run / "config.json").write_text(json.dumps({**meta, "defaults": 8}))
         assert stale_fields(job) == []  # recorded under today's defaults: unset is unset
+        # a row naming the default acts as one that leaves it unset
+        assert stale_fields({**job, "config": {**config, "lookahead_horizon_brakings": 10 / 7}}) == []
 
 
 def _children(pid: int) -> list[int]:

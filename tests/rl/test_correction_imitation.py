@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_intervention_cost import BANDIT, POINT1D, _rollout
+from test_intervention_cost import BANDIT, POINT1D, _corrected, _rollout
 from torch.distributions import Categorical, Independent, Normal
 
 from s3formal.errors import ConfigError
@@ -50,7 +50,7 @@ def test_the_update_adds_kappa_times_the_term_on_the_layers_corrections(tmp_path
     and a step on it moves the policy's mean on the corrected states towards the corrections."""
     algo, buf = _rollout(tmp_path, correction_imitation=2.0)
     algo.process_rollout(buf)  # type: ignore[attr-defined]
-    moved = (buf.actions != buf.proposals)[..., 0].reshape(-1)  # type: ignore[attr-defined]
+    moved = _corrected(buf).reshape(-1)
     assert 0.1 < float(moved.float().mean()) < 0.9
     obs, idx = buf.flat("obs"), buf.valid_indices()  # type: ignore[attr-defined]
     with_term = algo.minibatch_loss(buf)  # type: ignore[attr-defined]

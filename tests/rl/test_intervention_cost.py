@@ -49,6 +49,14 @@ def _rollout(tmp_path: Path, **kw: object) -> tuple[object, object]:
     return algo, collector.collect(algo.act, algo.to_env, 32)  # type: ignore[attr-defined]
 
 
+def _corrected(buf: object) -> torch.Tensor:
+    """``(T, N)``: the steps the layer corrected, where the executed action differs from the proposal once
+    both are clipped to Point1D's box (as the env clips them): a proposal outside the box moved onto its
+    edge is no correction."""
+    act, prop = buf.actions.clamp(-1.0, 1.0), buf.proposals.clamp(-1.0, 1.0)  # type: ignore[attr-defined]
+    return (act != prop)[..., 0]
+
+
 def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(tmp_path: Path) -> None:
     """With ``intervention_cost = true`` (the fifth recommended configuration's default) the cost of step t
     is ``max(1 - r_c,t, d_t)``, with ``d_t = ||a'_t - clip(a_t)|| / ||high - low||`` the correction's size,
@@ -57,7 +65,7 @@ def test_the_layers_corrections_enter_the_cost_channel_and_the_multipliers_rate(
     algo, buf = _rollout(tmp_path, intervention_cost=True)
     stats = algo.process_rollout(buf)  # type: ignore[attr-defined]
     prop, act = buf.proposals, buf.actions  # type: ignore[attr-defined]
-    moved = (act != prop)[..., 0]
+    moved = _corrected(buf)
     size = (act.clamp(-1.0, 1.0) - prop.clamp(-1.0, 1.0)).abs()[..., 0] / 2.0
     assert bool((moved & (prop.abs() > 1.0)[..., 0]).any())  # some corrected samples left the box
     assert bool((~moved & (prop.abs() > 1.0)[..., 0]).any())  # and some passed samples did
@@ -169,7 +177,7 @@ def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Pa
     the violations' budget (0.03, the third configuration's) a correction counts one violation."""
     algo, buf = _rollout(tmp_path, intervention_cost=True, intervention_budget=0.03)
     algo.process_rollout(buf)  # type: ignore[attr-defined]
-    corrected = (buf.actions != buf.proposals)[..., 0].reshape(-1)  # type: ignore[attr-defined]
+    corrected = _corrected(buf).reshape(-1)
     union = (~algo.signal.score_rollout(buf, {}).pred_holds) | corrected  # type: ignore[attr-defined]
     assert algo.violation_rate == pytest.approx(float(union.float().mean()))  # type: ignore[attr-defined]
     loose, buf_l = _rollout(tmp_path / "loose", intervention_cost=True, intervention_budget=0.12)
@@ -177,7 +185,7 @@ def test_the_intervention_budget_weighs_each_correction_in_the_rate(tmp_path: Pa
     loose.process_rollout(buf_l)  # type: ignore[attr-defined]
     assert torch.equal(buf_l.train_costs, buf.train_costs)  # type: ignore[attr-defined]
     sig = loose.signal.score_rollout(buf_l, {})  # type: ignore[attr-defined]
-    moved = (buf_l.actions != buf_l.proposals)[..., 0].reshape(-1).float()  # type: ignore[attr-defined]
+    moved = _corrected(buf_l).reshape(-1).float()
     pred = (~sig.pred_holds).float()
     want = torch.maximum(pred, moved * (0.03 / 0.12)).mean()
     assert loose.violation_rate == pytest.approx(float(want), rel=1e-5)  # type: ignore[attr-defined]
