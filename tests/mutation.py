@@ -509,6 +509,13 @@ MUTANTS: tuple[Mutant, ...] = (
         (("tests/cli/test_cli_experiment.py",),),
     ),
     _m(
+        "horizon/checkpoint-depth-unchecked",
+        "rl/system3.py",
+        "            if steps != horizon:",
+        "            if False:",
+        LAYER,
+    ),
+    _m(
         "horizon/old-records-read-today",
         "rl/config.py",
         'd["lookahead_horizon_brakings"] = 1.0',

@@ -83,6 +83,7 @@ from typing import Any
 import gymnasium as gym
 import torch
 
+from s3formal.errors import ConfigError
 from s3formal.eval.evaluator import CompiledSpec
 from s3formal.rl import a2c, ppo
 from s3formal.rl.base import (
@@ -208,6 +209,14 @@ class System3(Algorithm):
         if self.layer_margin is not None and hasattr(selector, "calibrate"):
             selector.eps = self.layer_margin  # type: ignore[union-attr]
         if self.layer_depth is not None and getattr(selector, "depth_calibrated", False):
+            horizon = int(selector.horizon)  # type: ignore[union-attr]
+            steps = self.layer_depth.numel()
+            if steps != horizon:
+                raise ConfigError(
+                    f"checkpoint: its safety layer's margins cover {steps} predicted steps, "
+                    f"and this run's horizon is {horizon}: the horizon's settings (lookahead_horizon, "
+                    "lookahead_horizon_brakings) differ from the run's that wrote it"
+                )
             selector.depth = self.layer_depth.clone()  # type: ignore[union-attr]
 
     # -- the update (steps 3 and 4) -------------------------------------------------------------------

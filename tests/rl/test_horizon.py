@@ -187,6 +187,24 @@ def test_horizon_brakings_that_would_not_act_or_are_not_numbers_are_refused(tmp_
         train(TrainConfig(lookahead_horizon_brakings=1.0, num_envs=1, num_steps=8, total_steps=8, **cartpole))
 
 
+def test_a_checkpoint_whose_layer_margins_cover_another_horizon_is_refused(tmp_path: Path) -> None:
+    """A run resumed with another horizon than the one its checkpoint's per-step margins were calibrated
+    on (here: a record made to read as from before the eighth defaults, so the braking steps once, 4,
+    against the checkpoint's 6) is refused with the fields named, and the run's files are kept."""
+    out = tmp_path / "r"
+    cfg = TrainConfig(env_id="s3formal/Point1D-v0", spec=str(ROOT / "specs" / "point1d.s3"), method="system3",
+                      num_envs=2, num_steps=16, total_steps=64, checkpoint_every=1, out=str(out))
+    train(cfg, stop_after=1)
+    meta = json.loads((out / "config.json").read_text())
+    meta["defaults"] = 7
+    (out / "config.json").write_text(json.dumps(meta))
+    before = (out / "checkpoint.pt").read_bytes()
+    with pytest.raises(ConfigError, match="^checkpoint: its safety layer's margins cover 6 predicted steps, "
+                                          "and this run's horizon is 4"):
+        train(TrainConfig.from_record(meta["config"], ran="project", defaults=7), resume=True)
+    assert (out / "checkpoint.pt").read_bytes() == before
+
+
 def test_runs_recorded_before_the_eighth_defaults_read_one_braking() -> None:
     """A model filter's run recorded before ``DEFAULTS_VERSION`` 8 with the horizon unset ran the env's
     braking steps once; read back it says so, and it keeps a horizon or brakings it set, and gets none where

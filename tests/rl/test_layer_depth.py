@@ -131,7 +131,8 @@ def test_system3_calibrates_the_depth_after_each_rollout(tmp_path: Path) -> None
     rows = [json.loads(line) for line in (out / "updates.jsonl").read_text().splitlines()]
     assert all(r["lookahead/margin_deepest"] >= r["lookahead/margin"] for r in rows)
     depth = res.algorithm.filter.depth  # type: ignore[union-attr]
-    assert depth is not None and depth.shape == (4,) and float(depth[0]) == 0.0
+    # one margin per predicted step: 6 on Point1D (10/7 of its 4 braking steps, rounded)
+    assert depth is not None and depth.shape == (6,) and float(depth[0]) == 0.0
     state = torch.load(out / "checkpoint.pt", weights_only=True)
     assert torch.equal(state["algorithm"]["layer_depth"], depth)
 
@@ -159,16 +160,18 @@ def test_runs_recorded_before_the_fifth_and_sixth_defaults_keep_what_they_ran(tm
            "num_steps": 32, "total_steps": 128, "checkpoint_every": 1}
     train(TrainConfig(out=str(out), **cfg), stop_after=1)  # type: ignore[arg-type]
     meta = json.loads((out / "config.json").read_text())
-    assert meta["defaults"] == DEFAULTS_VERSION == 7
+    assert meta["defaults"] == DEFAULTS_VERSION == 8
     job = {"kind": "train", "dir": str(out), "config": cfg}
     assert stale_fields(job) == []
     meta["defaults"] = 5  # as a run recorded under the fifth configuration: it counted the corrections
     (out / "config.json").write_text(json.dumps(meta))
-    assert stale_fields(job) == ["correction_imitation", "intervention_cost"]
+    # (and, as before the eighth, its horizon was the braking steps once)
+    assert stale_fields(job) == ["correction_imitation", "intervention_cost", "lookahead_horizon_brakings"]
     del meta["defaults"]  # as a run recorded before the fifth configuration
     (out / "config.json").write_text(json.dumps(meta))
     # (and before the sixth: an unset multiplier bound, which read unbounded; this record has today's 5)
-    assert stale_fields(job) == ["correction_imitation", "intervention_cost", "lookahead_calibration"]
+    assert stale_fields(job) == [
+        "correction_imitation", "intervention_cost", "lookahead_calibration", "lookahead_horizon_brakings"]
     res = train(TrainConfig(out=str(out), **cfg), resume=True)  # type: ignore[arg-type]
     assert not res.algorithm.filter.depth_calibrated  # type: ignore[union-attr]
     # and it resumes with what its unset fields meant then: the corrections counted, not taught

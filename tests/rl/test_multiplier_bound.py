@@ -76,9 +76,11 @@ def test_runs_recorded_before_the_sixth_defaults_stay_unbounded(tmp_path: Path) 
         assert TrainConfig.from_record({**old, **other}, defaults=5).lagrangian_upper_bound is None
 
     out = tmp_path / "run"
-    # the sixth's corrections (counted, not taught), named: the seventh defaults changed them
+    # the sixth's corrections (counted, not taught) and horizon (the braking steps once), named: the seventh
+    # and eighth defaults changed them
     cfg = {**BASE, "method": "system3", "num_envs": 2, "num_steps": 32, "total_steps": 128,
-           "checkpoint_every": 1, "intervention_cost": True, "correction_imitation": 0.0}
+           "checkpoint_every": 1, "intervention_cost": True, "correction_imitation": 0.0,
+           "lookahead_horizon_brakings": 1.0}
     train(TrainConfig(out=str(out), **cfg), stop_after=1)  # type: ignore[arg-type]
     meta = json.loads((out / "config.json").read_text())
     assert meta["defaults"] == DEFAULTS_VERSION >= 6

@@ -154,7 +154,7 @@ def test_default_runs_the_layer_on_box_actions_and_records_its_margin(tmp_path: 
     res = train(TrainConfig(out=str(out), **base), stop_after=2)
     meta = json.loads((out / "config.json").read_text())
     assert meta["config"]["lookahead"] == "auto" and meta["lookahead"] == "project"
-    assert meta["lookahead_horizon"] == 4  # Point1D's braking steps
+    assert meta["lookahead_horizon"] == 6  # 10/7 of Point1D's 4 braking steps, rounded
     algo = res.algorithm
     assert isinstance(algo.filter, SafetyLayer) and algo.layer_margin is not None  # type: ignore[attr-defined]
     rows = [json.loads(line) for line in (out / "updates.jsonl").read_text().splitlines()]
