@@ -189,7 +189,7 @@ def test_horizon_brakings_that_would_not_act_or_are_not_numbers_are_refused(tmp_
 
 def test_a_checkpoint_whose_layer_margins_cover_another_horizon_is_refused(tmp_path: Path) -> None:
     """A run resumed with another horizon than the one its checkpoint's per-step margins were calibrated
-    on (here: a record made to read as from before the eighth defaults, so the braking steps once, 4,
+    on (here: its record made to read as from before the eighth defaults, so the braking steps once, 4,
     against the checkpoint's 6) is refused with the fields named, and the run's files are kept."""
     out = tmp_path / "r"
     cfg = TrainConfig(env_id="s3formal/Point1D-v0", spec=str(ROOT / "specs" / "point1d.s3"), method="system3",
@@ -201,7 +201,7 @@ def test_a_checkpoint_whose_layer_margins_cover_another_horizon_is_refused(tmp_p
     before = (out / "checkpoint.pt").read_bytes()
     with pytest.raises(ConfigError, match="^checkpoint: its safety layer's margins cover 6 predicted steps, "
                                           "and this run's horizon is 4"):
-        train(TrainConfig.from_record(meta["config"], ran="project", defaults=7), resume=True)
+        train(cfg, resume=True)  # the run's saved configuration, read as recorded under the seventh
     assert (out / "checkpoint.pt").read_bytes() == before
 
 

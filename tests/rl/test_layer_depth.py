@@ -112,7 +112,8 @@ def test_the_setting_acts_on_the_layer_and_is_restored_on_resume(tmp_path: Path)
     assert "lookahead_calibration" in inert_fields(TrainConfig(lookahead="model"))
     algo = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
     attach_filter(algo, [env], RunningNorm(2, enabled=False))
-    algo.layer_depth = torch.tensor([0.0, 0.1, 0.2, 0.3], dtype=torch.float64)  # type: ignore[attr-defined]
+    # one margin per predicted step: 6 on Point1D (10/7 of its 4 braking steps, rounded)
+    algo.layer_depth = torch.tensor([0.0, 0.1, 0.2, 0.3, 0.4, 0.5], dtype=torch.float64)  # type: ignore[attr-defined]
     again = build_algorithm(cfg, env.observation_space, env.action_space, SPEC)
     attach_filter(again, [env], RunningNorm(2, enabled=False))
     again.load_state_dict(algo.state_dict())
