@@ -5,9 +5,9 @@ with its ratio against a baseline measured in the same run (the machine is noisy
 
 * System III's wall time per env step against PPO's on ``s3formal/PointGoal1-v0`` with the default settings
   (4 envs x 128 steps, 10 epochs of 4 minibatches; System III's recommended preset: graded reward, adaptive
-  objective with its cost critic, and on these Box actions the safety layer with the horizon of the env's
-  dynamics, 7 steps) (target: <= 1.5x), the same without the layer (``lookahead = "off"``) (target:
-  <= 1.3x), and the paper preset;
+  objective with its cost critic, and on these Box actions the safety layer with its default horizon,
+  10/7 of the env's 7 braking steps: 10) (target: <= 1.5x), the same without the layer (``lookahead =
+  "off"``) (target: <= 1.3x), and the paper preset;
 * our PPO on ``s3formal/ConstrainedCartPole-v0``, steps/s with 1 env and 8 envs, against SB3's PPO with the
   same hyper-parameters (n_steps 128, minibatch = batch / 4, 10 epochs, lr 3e-4, gamma 0.99, GAE 0.95,
   clip 0.2, separate tanh (64, 64) policy and value nets), when stable-baselines3 is installed;
