@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import shutil
 import tempfile
 import time
@@ -111,12 +112,14 @@ def main() -> None:
         reps = 1 if args.quick else 5  # interleaved, best of each: both see the same machine state
         pairs = [(ours(POINT, "ppo", steps, tmp), ours(POINT, "system3", steps, tmp)) for _ in range(reps)]
         ppo_t, s3_t = min(p for p, _ in pairs), min(s for _, s in pairs)
+        run = json.loads((tmp / "system3-PointGoal1-v0-4" / "config.json").read_text())
+        horizon = run["lookahead_horizon"]  # the horizon the default's layer used (its braking steps' 10/7)
         print(f"  PPO          {ppo_t * 1e3:8.3f} ms/step  {1 / ppo_t:8.0f} steps/s  (baseline)")
         ratio = s3_t / ppo_t
         verdict = "ok" if ratio <= 1.5 else "OVER the 1.5x target"
         print(
             f"  System III   {s3_t * 1e3:8.3f} ms/step  {1 / s3_t:8.0f} steps/s  {ratio:.2f}x PPO "
-            f"(the default: with the safety layer, 7 predicted steps; {verdict})"
+            f"(the default: with the safety layer, {horizon} predicted steps; {verdict})"
         )
         off_t = ours(POINT, "system3", steps, tmp, lookahead="off")
         verdict = "ok" if off_t / ppo_t <= 1.3 else "OVER the 1.3x target"
